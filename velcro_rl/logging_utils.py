@@ -1,0 +1,178 @@
+"""TorchRL loggers for training runs: construction, namespaced metrics, resume-safe steps.
+
+Metric names are namespaced ``train/``, ``eval/`` and ``time/``; every scalar is logged against one
+global step (collected decisions). On resume the run is rewound to the checkpoint's step so nothing
+is logged twice: CSV rows after it are dropped, TensorBoard events after it are purged
+(``SummaryWriter(purge_step=...)``), and W&B resumes the same run id (offline by default; upload
+later with ``wandb sync <run_dir>/wandb/offline-run-*``).
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+LOGGER_BACKENDS = ("wandb", "csv", "tensorboard", "none")
+
+
+def new_run_id() -> str:
+    """A fresh 8-character run id (used as the W&B run id and kept in checkpoints)."""
+    return uuid.uuid4().hex[:8]
+
+
+def truncate_csv_scalars(csv_dir: str | os.PathLike, max_step: int) -> int:
+    """Drop rows with ``step > max_step`` from every ``scalars/*.csv`` under ``csv_dir``.
+
+    Returns the number of rows removed. Files are rewritten atomically.
+    """
+    from velcro_rl.checkpoint import atomic_write_text
+
+    removed = 0
+    for path in Path(csv_dir).rglob("*.csv"):
+        if "scalars" not in path.parts:
+            continue
+        kept, dropped = [], 0
+        for line in path.read_text().splitlines():
+            if not line.strip():
+                continue
+            try:
+                step = int(float(line.split(",", 1)[0]))
+            except ValueError:
+                dropped += 1  # a torn line from a killed write
+                continue
+            if step > max_step:
+                dropped += 1
+            else:
+                kept.append(line)
+        if dropped:
+            atomic_write_text(path, "".join(f"{row}\n" for row in kept))
+            removed += dropped
+    return removed
+
+
+def read_csv_scalars(csv_dir: str | os.PathLike) -> dict[str, list[tuple[int, float]]]:
+    """Read a CSVLogger run back: ``{metric name: [(step, value), ...]}``."""
+    out: dict[str, list[tuple[int, float]]] = {}
+    for path in Path(csv_dir).rglob("*.csv"):
+        parts = path.parts
+        if "scalars" not in parts:
+            continue
+        rel = Path(*parts[parts.index("scalars") + 1 :]).with_suffix("")
+        rows = []
+        for line in path.read_text().splitlines():
+            if line.strip():
+                step, value = line.split(",", 1)
+                rows.append((int(float(step)), float(value)))
+        out[rel.as_posix()] = rows
+    return out
+
+
+class MetricLogger:
+    """Thin wrapper over a TorchRL logger (or none) with namespaced, resume-safe scalar logging.
+
+    Args:
+        backend: ``"wandb"``, ``"csv"``, ``"tensorboard"`` or ``"none"``.
+        run_dir: the run directory; logs go under ``<run_dir>/logs`` (W&B: ``<run_dir>/wandb``).
+        exp_name: run name shown on dashboards.
+        run_id: stable id of the run (W&B id); a new one is made when ``None``.
+        resume_step: when resuming, the checkpoint's step: logs after it are removed/purged.
+        project: W&B project.
+        offline: W&B offline mode (default; no account or network needed).
+        config: the resolved config, recorded as hyper-parameters.
+    """
+
+    def __init__(
+        self,
+        backend: str,
+        run_dir: str | os.PathLike,
+        exp_name: str,
+        run_id: str | None = None,
+        resume_step: int | None = None,
+        project: str = "velcro-rl",
+        offline: bool = True,
+        config: Mapping[str, Any] | None = None,
+        entity: str | None = None,
+        group: str | None = None,
+        tags: list[str] | None = None,
+    ) -> None:
+        if backend not in LOGGER_BACKENDS:
+            raise ValueError(f"logger.backend must be one of {LOGGER_BACKENDS}, got {backend!r}")
+        self.backend = backend
+        self.run_dir = Path(run_dir)
+        self.run_id = run_id or new_run_id()
+        self.logger = None
+        log_dir = self.run_dir / "logs"
+        if backend == "csv":
+            from torchrl.record.loggers import CSVLogger
+
+            if resume_step is not None:
+                truncate_csv_scalars(log_dir / exp_name, resume_step)
+            self.logger = CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+        elif backend == "tensorboard":
+            from torchrl.record.loggers import TensorboardLogger
+
+            self.logger = TensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+            if resume_step is not None:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.logger.experiment.close()
+                self.logger.experiment = SummaryWriter(
+                    log_dir=str(log_dir / exp_name), purge_step=int(resume_step) + 1
+                )
+        elif backend == "wandb":
+            from torchrl.record.loggers import WandbLogger
+
+            if offline:
+                os.environ.setdefault("WANDB_MODE", "offline")
+            os.environ.setdefault("WANDB_SILENT", "true")
+            kwargs: dict[str, Any] = {}
+            if entity:
+                kwargs["entity"] = entity
+            if group:
+                kwargs["group"] = group
+            if tags:
+                kwargs["tags"] = list(tags)
+            self.logger = WandbLogger(
+                exp_name=exp_name,
+                offline=offline,
+                save_dir=str(self.run_dir),
+                id=self.run_id,
+                project=project,
+                log_env_packages=False,
+                **kwargs,
+            )
+        if self.logger is not None and config is not None and resume_step is None:
+            try:
+                self.logger.log_hparams(dict(config))
+            except Exception:  # noqa: BLE001 - hparams are a nicety, never fatal
+                pass
+
+    def log(self, metrics: Mapping[str, float], step: int) -> None:
+        """Log scalars (names already namespaced, e.g. ``train/loss``) at ``step``."""
+        if self.logger is None or not metrics:
+            return
+        for name, value in metrics.items():
+            if value is None:
+                continue
+            self.logger.log_scalar(name, float(value), step=int(step))
+
+    def close(self) -> None:
+        """Flush and close the backend (``wandb.finish`` for W&B)."""
+        if self.logger is None:
+            return
+        exp = self.logger.experiment
+        if self.backend == "wandb":
+            exp.finish()
+        elif self.backend == "tensorboard":
+            exp.close()
+        elif self.backend == "csv":
+            for fd in getattr(exp, "files", {}).values():
+                try:
+                    fd.close()
+                except Exception:  # noqa: BLE001
+                    pass
+            exp.files = {}
+        self.logger = None
