@@ -1,0 +1,313 @@
+"""TorchRL transforms for the velcro environment.
+
+* :class:`MacroActionTransform` -- the paper's multi-step action: one decision repeats a primitive up to
+  ``tau`` times while the feedback is weak, and returns the stacked tactile samples of all repeats.
+* :class:`MaskedObservationNorm` -- frozen per-channel affine normalisation that keeps padded (masked)
+  tactile entries exactly zero.
+* :func:`estimate_norm_stats` -- masked mean/std from a rollout, the input of :class:`MaskedObservationNorm`.
+
+Stop rule, as read from the paper and the authors' code (REFERENCE.md section 5, paper section III-C):
+"the agent keeps the same action for up to k primitive steps *if tactile feedback is weak*"; when the
+feedback is "reasonable" it decides again. Both rules therefore **repeat while the feedback is weak** and
+stop on the first primitive that produced informative feedback:
+
+* ``"force"`` (paper): weak = the largest fingertip force magnitude over the primitive's tactile samples,
+  ``max_t max(|F1(t)|, |F2(t)|)`` with F1 = columns 0:3 and F2 = columns 6:9, is *below*
+  ``force_threshold``. A primitive that met resistance (force >= threshold) ends the macro-step.
+* ``"displacement"`` (authors' code): weak = the gripper moved freely, i.e. its xyz position changed by
+  *at least* ``displacement_fraction * delta`` over the primitive (slack strip, nothing resisting the
+  move). A primitive that was held back (moved less than 70 % of ``delta``, the strip resisted) ends the
+  macro-step. This is the authors' "stop when the actual move is under 70 % of delta".
+
+A macro-step also ends after ``tau`` primitives and -- always, first -- as soon as a primitive returns
+``done``: the transform never steps past the end of an episode (unlike ``FrameSkipTransform``, which lets
+dm_control silently reset and sums two episodes' rewards).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from velcro_rl.envs import spec as S
+
+__all__ = [
+    "TACTILE_MASK",
+    "MACRO_STEPS",
+    "STOP_RULES",
+    "MacroActionTransform",
+    "MaskedObservationNorm",
+    "estimate_norm_stats",
+]
+
+TACTILE_MASK = "tactile_mask"
+"""bool [tau * n]: True where the stacked ``tactile`` row holds a real sample, False for zero padding."""
+MACRO_STEPS = "macro_steps"
+"""int64 [1]: number of primitives k executed by the last decision (0 right after reset)."""
+STOP_RULES = ("force", "displacement")
+
+_F1 = slice(0, 3)
+_F2 = slice(6, 9)
+
+
+class MacroActionTransform(Transform):
+    """Repeat the chosen primitive up to ``tau`` times while the feedback is weak.
+
+    Must be the first transform on an unbatched ``DMControlWrapper`` (before anything that changes the
+    action or the observations it reads), and inside each worker of a batched env.
+
+    Output, per decision (all other entries, e.g. ``position`` and ``status``, come from the last primitive):
+
+    * ``"tactile"`` ``[tau * n, 12]``: the ``n`` tactile samples of each of the k primitives, in order, then
+      zero padding. After reset: the reset observation's samples in the first ``n`` rows.
+    * ``"tactile_mask"`` bool ``[tau * n]``: ``True`` for the first ``k * n`` rows (``n`` after reset).
+    * ``"macro_steps"`` int64 ``[1]``: k in ``1..tau`` (0 after reset); use ``gamma ** k`` as discount.
+    * ``"reward"``: the sum of the k primitive rewards; done/terminated/truncated of the last primitive.
+
+    Args:
+        tau: maximum number of primitives per decision; ``tau=1`` is the single-step agent.
+        stop_rule: ``"force"`` or ``"displacement"`` (see the module docstring for the direction).
+        force_threshold: N; a primitive whose largest fingertip force magnitude is below it is "weak".
+        displacement_fraction: a primitive that moved the gripper by at least this fraction of ``delta`` is
+            "weak" (free motion).
+        delta: nominal displacement of one primitive (m).
+        tactile_key, position_key, mask_key, macro_steps_key: entry names.
+    """
+
+    def __init__(
+        self,
+        tau: int = 8,
+        stop_rule: str = "force",
+        force_threshold: float = 5.0,
+        displacement_fraction: float = 0.7,
+        delta: float = 0.06,
+        *,
+        tactile_key: str = S.TACTILE,
+        position_key: str = S.POSITION,
+        mask_key: str = TACTILE_MASK,
+        macro_steps_key: str = MACRO_STEPS,
+    ):
+        if int(tau) < 1:
+            raise ValueError(f"tau must be >= 1, got {tau}")
+        if stop_rule not in STOP_RULES:
+            raise ValueError(f"stop_rule must be one of {STOP_RULES}, got {stop_rule!r}")
+        if force_threshold < 0 or not 0 < displacement_fraction or delta <= 0:
+            raise ValueError("force_threshold >= 0, displacement_fraction > 0 and delta > 0 are required")
+        super().__init__(in_keys=[], out_keys=[tactile_key, mask_key, macro_steps_key])
+        self.tau = int(tau)
+        self.stop_rule = stop_rule
+        self.force_threshold = float(force_threshold)
+        self.displacement_fraction = float(displacement_fraction)
+        self.delta = float(delta)
+        self.tactile_key = tactile_key
+        self.position_key = position_key
+        self.mask_key = mask_key
+        self.macro_steps_key = macro_steps_key
+        self._n_samples: int | None = None
+        self._last_position: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------ feedback classification
+    def is_weak(self, primitive: TensorDictBase) -> bool:
+        """Whether one primitive's output counts as weak feedback (so the primitive may be repeated).
+
+        Uses (and, for the displacement rule, needs) the position before the primitive, which the
+        transform records at reset and after every primitive.
+        """
+        if self.stop_rule == "force":
+            tactile = primitive.get(self.tactile_key)
+            peak = torch.maximum(
+                torch.linalg.vector_norm(tactile[..., _F1], dim=-1),
+                torch.linalg.vector_norm(tactile[..., _F2], dim=-1),
+            ).max()
+            return bool(peak < self.force_threshold)
+        position = primitive.get(self.position_key)[..., :3]
+        moved = torch.linalg.vector_norm(position - self._last_position)
+        return bool(moved >= self.displacement_fraction * self.delta)
+
+    # ------------------------------------------------------------------ env hooks
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self._check_unbatched(tensordict_reset)
+        tactile = tensordict_reset.get(self.tactile_key)
+        self._record_position(tensordict_reset)
+        return self._write(tensordict_reset, [tactile], 0)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("MacroActionTransform must be attached to a TransformedEnv")
+        reward_key = parent.reward_key
+        tactiles = [next_tensordict.get(self.tactile_key)]
+        reward = next_tensordict.get(reward_key)
+        k = 1
+        while k < self.tau and not next_tensordict.get("done").any() and self.is_weak(next_tensordict):
+            self._record_position(next_tensordict)
+            # same action: ``tensordict`` is the input of this decision, left unchanged by the base env
+            next_tensordict = parent._step(tensordict)
+            tactiles.append(next_tensordict.get(self.tactile_key))
+            reward = reward + next_tensordict.get(reward_key)
+            k += 1
+        self._record_position(next_tensordict)
+        next_tensordict.set(reward_key, reward)
+        return self._write(next_tensordict, tactiles, k)
+
+    def _record_position(self, data: TensorDictBase) -> None:
+        if self.stop_rule == "displacement":
+            self._last_position = data.get(self.position_key)[..., :3].clone()
+
+    def _write(self, data: TensorDictBase, tactiles: Sequence[torch.Tensor], k: int) -> TensorDictBase:
+        first = tactiles[0]
+        n, channels = first.shape[-2:]
+        if self._n_samples is None:
+            self._n_samples = n
+        elif n != self._n_samples:
+            raise RuntimeError(f"tactile sample count changed from {self._n_samples} to {n}")
+        if self.tau == 1:
+            stacked = first
+        else:
+            stacked = first.new_zeros(self.tau * n, channels)
+            used = len(tactiles) * n
+            stacked[:used] = torch.cat(list(tactiles), dim=0) if len(tactiles) > 1 else first
+        mask = torch.zeros(self.tau * n, dtype=torch.bool, device=first.device)
+        mask[: max(k, 1) * n] = True
+        data.set(self.tactile_key, stacked)
+        data.set(self.mask_key, mask)
+        data.set(self.macro_steps_key, torch.tensor([k], dtype=torch.int64, device=first.device))
+        return data
+
+    def _check_unbatched(self, data: TensorDictBase) -> None:
+        if data.batch_dims:
+            raise RuntimeError(
+                "MacroActionTransform works on one unbatched env; put it inside each worker of a batched env"
+            )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("MacroActionTransform steps its parent env and only works inside a TransformedEnv")
+
+    # ------------------------------------------------------------------ specs
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if observation_spec.shape:
+            raise RuntimeError("MacroActionTransform expects an unbatched parent env")
+        tactile = observation_spec[self.tactile_key]
+        n, channels = tactile.shape[-2:]
+        self._n_samples = int(n)
+        rows = self.tau * self._n_samples
+        device = tactile.device
+        observation_spec[self.tactile_key] = Unbounded(shape=(rows, channels), dtype=tactile.dtype, device=device)
+        observation_spec[self.mask_key] = Categorical(n=2, shape=(rows,), dtype=torch.bool, device=device)
+        observation_spec[self.macro_steps_key] = Bounded(
+            low=0, high=self.tau, shape=(1,), dtype=torch.int64, device=device
+        )
+        return observation_spec
+
+    def __repr__(self) -> str:
+        rule = (
+            f"force_threshold={self.force_threshold}"
+            if self.stop_rule == "force"
+            else f"displacement_fraction={self.displacement_fraction}, delta={self.delta}"
+        )
+        return f"{type(self).__name__}(tau={self.tau}, stop_rule={self.stop_rule!r}, {rule})"
+
+
+class MaskedObservationNorm(Transform):
+    """Frozen affine normalisation ``(x - loc) / scale`` of selected observations.
+
+    ``loc``/``scale`` broadcast against the trailing dims (for ``tactile`` ``[tau*n, 12]`` they are
+    per-channel ``[12]``). Entries whose mask (``masks[key]``, a bool entry of shape ``x.shape[:-1]``) is
+    False are set to exactly 0 after normalisation, so zero padding stays zero padding. The statistics are
+    buffers (they travel with ``state_dict``) and are never updated; export them with :meth:`state`.
+
+    Args:
+        stats: ``{key: {"loc": tensor, "scale": tensor}}``, e.g. from :func:`estimate_norm_stats`.
+        masks: ``{key: mask_key}`` for masked entries (default ``{"tactile": "tactile_mask"}``; keys not in
+            ``stats`` are ignored).
+    """
+
+    def __init__(self, stats: Mapping[str, Mapping[str, torch.Tensor]], masks: Mapping[str, str] | None = None):
+        keys = list(stats)
+        super().__init__(in_keys=keys, out_keys=keys)
+        masks = {S.TACTILE: TACTILE_MASK} if masks is None else dict(masks)
+        self._masks = {k: v for k, v in masks.items() if k in stats}
+        for i, key in enumerate(keys):
+            loc = torch.as_tensor(stats[key]["loc"], dtype=torch.float32).detach().clone()
+            scale = torch.as_tensor(stats[key]["scale"], dtype=torch.float32).detach().clone()
+            if (scale <= 0).any() or not torch.isfinite(scale).all() or not torch.isfinite(loc).all():
+                raise ValueError(f"invalid normalisation statistics for {key!r}")
+            self.register_buffer(f"_loc_{i}", loc)
+            self.register_buffer(f"_scale_{i}", scale)
+
+    def _stats(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return getattr(self, f"_loc_{i}"), getattr(self, f"_scale_{i}")
+
+    def state(self) -> dict[str, dict[str, torch.Tensor]]:
+        """Copy of the statistics, ``{key: {"loc": ..., "scale": ...}}`` (what the constructor takes)."""
+        out = {}
+        for i, key in enumerate(self.in_keys):
+            loc, scale = self._stats(i)
+            out[key] = {"loc": loc.clone(), "scale": scale.clone()}
+        return out
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for i, key in enumerate(self.in_keys):
+            value = next_tensordict.get(key, None)
+            if value is None:
+                if self.missing_tolerance:
+                    continue
+                raise KeyError(f"{self}: {key!r} not found")
+            loc, scale = self._stats(i)
+            out = (value - loc.to(value.dtype)) / scale.to(value.dtype)
+            mask_key = self._masks.get(key)
+            if mask_key is not None:
+                mask = next_tensordict.get(mask_key)
+                out = out.masked_fill(~mask.unsqueeze(-1), 0.0)
+            next_tensordict.set(key, out)
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Normalise a tensordict outside an env (e.g. replay-buffer data); same rule as in the env."""
+        return self._call(tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for key in self.in_keys:
+            if key in observation_spec.keys():
+                old = observation_spec[key]
+                observation_spec[key] = Unbounded(shape=old.shape, dtype=old.dtype, device=old.device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(keys={list(self.in_keys)}, masks={self._masks})"
+
+
+def estimate_norm_stats(
+    data: TensorDictBase,
+    keys: Sequence[str],
+    masks: Mapping[str, str] | None = None,
+    min_scale: float = 1e-6,
+) -> dict[str, dict[str, torch.Tensor]]:
+    """Per-channel mean and standard deviation of ``keys`` over all batch and sample dims of ``data``.
+
+    For a masked key (``masks[key]``, default ``{"tactile": "tactile_mask"}``) only rows whose mask is True
+    count. A channel whose std is below ``min_scale`` (constant) gets scale 1, so it is only centred.
+    """
+    masks = {S.TACTILE: TACTILE_MASK} if masks is None else dict(masks)
+    stats = {}
+    for key in keys:
+        value = data.get(key).double()
+        mask_key = masks.get(key)
+        if mask_key is not None and mask_key in data.keys():
+            rows = value[data.get(mask_key)]
+        else:
+            rows = value.reshape(-1, value.shape[-1])
+        if rows.shape[0] < 2:
+            raise ValueError(f"not enough samples to estimate statistics of {key!r}")
+        loc = rows.mean(0)
+        std = rows.std(0)
+        scale = torch.where(std > min_scale, std, torch.ones_like(std))
+        stats[key] = {"loc": loc.float(), "scale": scale.float()}
+    return stats
