@@ -1,0 +1,48 @@
+"""Configuration of the DQN-family objective."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+TARGET_UPDATES = ("hard", "soft")
+LOSSES = ("huber", "l2")
+
+
+@dataclass
+class DQNConfig:
+    """Double-DQN objective on ``[B, T]`` slices.
+
+    Attributes:
+        gamma: discount per primitive; a macro-step of ``k`` primitives is discounted by ``gamma ** k``.
+        double_dqn: pick the next action with the online network, evaluate it with the target network
+            (van Hasselt et al.); ``False`` = max over the target network.
+        target_update: ``"hard"`` (copy every ``hard_period`` updater steps) or ``"soft"`` (Polyak with
+            ``soft_tau`` each step).
+        hard_period: optimiser steps between hard target copies.
+        soft_tau: Polyak factor, ``target <- (1 - tau) target + tau online``.
+        burn_in: first steps of each slice only warm up the recurrent state (no gradient, no loss; R2D2).
+        clipped_double_q: the authors' variant, two independently initialised online networks (each with
+            its own target) trained on the same target ``r + gamma^k min_i Q_i'(s', a_i*)``.
+        loss: ``"huber"`` (smooth L1) or ``"l2"`` (squared error).
+    """
+
+    gamma: float = 0.96
+    double_dqn: bool = True
+    target_update: str = "hard"
+    hard_period: int = 1000
+    soft_tau: float = 0.005
+    burn_in: int = 0
+    clipped_double_q: bool = False
+    loss: str = "huber"
+
+    def __post_init__(self) -> None:
+        if self.target_update not in TARGET_UPDATES:
+            raise ValueError(f"DQNConfig.target_update must be one of {TARGET_UPDATES}, got {self.target_update!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"DQNConfig.loss must be one of {LOSSES}, got {self.loss!r}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError("DQNConfig.gamma must be in (0, 1]")
+        if not 0.0 < self.soft_tau <= 1.0:
+            raise ValueError("DQNConfig.soft_tau must be in (0, 1]")
+        if self.hard_period < 1 or self.burn_in < 0:
+            raise ValueError("DQNConfig: hard_period must be >= 1 and burn_in >= 0")

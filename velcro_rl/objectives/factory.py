@@ -1,0 +1,40 @@
+"""Build the loss module and its target-network updater from a :class:`DQNConfig`."""
+
+from __future__ import annotations
+
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import HardUpdate, SoftUpdate
+from torchrl.objectives.utils import TargetNetUpdater
+
+from velcro_rl.objectives.config import DQNConfig
+from velcro_rl.objectives.sequence_dqn import SequenceDQNLoss
+
+
+def make_target_updater(loss_module: SequenceDQNLoss, cfg: DQNConfig) -> TargetNetUpdater:
+    """``HardUpdate`` (every ``cfg.hard_period`` steps) or ``SoftUpdate`` (``tau = cfg.soft_tau``).
+
+    Call ``updater.step()`` once after every optimiser step.
+    """
+    if cfg.target_update == "hard":
+        return HardUpdate(loss_module, value_network_update_interval=cfg.hard_period)
+    return SoftUpdate(loss_module, tau=cfg.soft_tau)
+
+
+def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None) -> tuple[SequenceDQNLoss, TargetNetUpdater]:
+    """``(loss_module, target_updater)`` for a Q-network (e.g. from ``build_q_network``).
+
+    Optimise ``loss_module.parameters()`` (it holds the online network's parameters, shared with
+    ``qnet`` so the collector's policy follows training, plus the second network for
+    ``clipped_double_q``); target parameters are buffers, changed only by ``target_updater.step()``.
+    Feed the loss ``[B, T]`` slices (``SequenceReplay.sample()``).
+    """
+    cfg = cfg or DQNConfig()
+    loss = SequenceDQNLoss(
+        qnet,
+        gamma=cfg.gamma,
+        double_dqn=cfg.double_dqn,
+        burn_in=cfg.burn_in,
+        clipped_double_q=cfg.clipped_double_q,
+        loss_function=cfg.loss,
+    )
+    return loss, make_target_updater(loss, cfg)

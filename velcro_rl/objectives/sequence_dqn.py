@@ -1,0 +1,249 @@
+"""Double DQN over ``[B, T]`` slices of recurrent trajectories (stored state, burn-in, gamma^k)."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import GRUModule, LSTMModule
+from torchrl.objectives import LossModule
+
+from velcro_rl.objectives.targets import td_target
+
+VALID = "valid"
+"""Replay key: bool ``[B, T, 1]``, False on padding steps (see ``velcro_rl.replay``)."""
+
+
+def rnn_state_keys(net: nn.Module) -> list[tuple]:
+    """``[(root_key, next_key), ...]`` for every recurrent state of the LSTM/GRU modules in ``net``."""
+    pairs = []
+    for m in net.modules():
+        if isinstance(m, LSTMModule):
+            pairs += [(m.in_keys[1], m.out_keys[1]), (m.in_keys[2], m.out_keys[2])]
+        elif isinstance(m, GRUModule):
+            pairs += [(m.in_keys[1], m.out_keys[1])]
+    return pairs
+
+
+def observation_keys(net: TensorDictModule) -> list:
+    """In-keys of ``net`` that are observations (not recurrent states, not ``is_init``)."""
+    skip = {k for k, _ in rnn_state_keys(net)} | {"is_init"}
+    return [k for k in net.in_keys if k not in skip]
+
+
+class SequenceDQNLoss(LossModule):
+    """(Double) DQN loss on ``[B, T]`` slices, correct for recurrent Q-networks.
+
+    Why not ``torchrl.objectives.DQNLoss``: with an LSTM it overwrites ``("next", recurrent_state_*)``
+    and runs the double-DQN argmax and target passes from zero states (TORCHRL_NOTES), and its
+    discount is one gamma per decision. Here:
+
+    * the online and the target network both run in recurrent mode over one sequence of length
+      ``T + 1``: ``s_0 .. s_{T-1}`` plus the final next observation, starting from the **stored**
+      recurrent state of step 0 (and the stored state wherever a row restarts after ``is_init``).
+      Position ``t + 1`` gives ``Q(s_{t+1})``; at the last valid step of a padded row it holds that
+      step's ``("next", obs)``, so the final value is bootstrapped from the true next observation.
+    * TD target ``r + gamma**k (1 - terminated) Q_target(s', a*)`` with ``k = ("next", "macro_steps")``
+      (1 if absent), ``a* = argmax Q_online(s')`` (double DQN) or ``argmax Q_target(s')``.
+      Truncation does not cut bootstrapping.
+    * ``burn_in`` first steps of each row run without gradient to warm up the state; the loss covers
+      only the later steps. Steps with ``"valid"`` False (replay padding) are excluded.
+    * ``clipped_double_q``: a second online network (and target); both regress on
+      ``r + gamma^k (1 - term) min_i Q_i_target(s', a_i*)``.
+
+    Assumption: inside a row, an episode may end before the last valid step only by termination (the
+    replay never produces rows crossing episodes); a mid-row truncation raises ``ValueError``.
+
+    In keys (``[B, T]``): the network's observation keys and ``("next", obs)``; ``"action"`` one-hot;
+    ``("next", "reward")``, ``("next", "terminated")``, optional ``("next", "truncated")``,
+    ``("next", "done")``, ``("next", "macro_steps")``, ``"valid"``, ``"_weight"`` (importance weights
+    of a prioritized sampler, ``[B*T]`` or ``[B, T]``); recurrent nets: ``"is_init"`` and the stored
+    states. Writes into the input: ``"td_error"`` ``[B, T, 1]`` (``|delta|``, 0 where excluded; for
+    priorities) and ``"td_target"``. Returns a TensorDict with ``"loss"`` (optimise this) and detached
+    diagnostics ``"td_error"``, ``"q_value"``, ``"target_value"``.
+
+    Args:
+        value_network: Q-network TensorDict module writing ``"action_value"`` ``[..., A]``.
+        gamma: discount per primitive.
+        double_dqn, burn_in, clipped_double_q: see :class:`~velcro_rl.objectives.DQNConfig`.
+        loss_function: ``"huber"`` or ``"l2"``.
+        value_network2: second network for ``clipped_double_q`` (default: a re-initialised deep copy).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        action: str = "action"
+        action_value: str = "action_value"
+        reward: str = "reward"
+        terminated: str = "terminated"
+        truncated: str = "truncated"
+        done: str = "done"
+        macro_steps: str = "macro_steps"
+        is_init: str = "is_init"
+        valid: str = VALID
+        priority: str = "td_error"
+
+    value_network: TensorDictModule
+    value_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+    value_network2: TensorDictModule
+    value_network2_params: TensorDictParams
+    target_value_network2_params: TensorDictParams
+
+    def __init__(
+        self,
+        value_network: TensorDictModule,
+        *,
+        gamma: float = 0.96,
+        double_dqn: bool = True,
+        burn_in: int = 0,
+        clipped_double_q: bool = False,
+        loss_function: str = "huber",
+        value_network2: TensorDictModule | None = None,
+    ):
+        super().__init__()
+        if loss_function not in ("huber", "l2"):
+            raise ValueError(f"loss_function must be 'huber' or 'l2', got {loss_function!r}")
+        self.obs_keys = observation_keys(value_network)
+        self.state_keys = rnn_state_keys(value_network)
+        self.double_dqn = double_dqn
+        self.burn_in = int(burn_in)
+        self.clipped_double_q = clipped_double_q
+        self.loss_function = loss_function
+        self.register_buffer("gamma", torch.tensor(float(gamma)))
+        self.convert_to_functional(value_network, "value_network", create_target_params=True)
+        self._networks = ["value_network"]
+        if clipped_double_q:
+            if value_network2 is None:
+                value_network2 = copy.deepcopy(value_network)
+                for sub in value_network2.modules():
+                    if sub is not value_network2 and hasattr(sub, "reset_parameters"):
+                        sub.reset_parameters()
+            self.convert_to_functional(value_network2, "value_network2", create_target_params=True)
+            self._networks.append("value_network2")
+
+    # ---------------------------------------------------------------- sequence construction
+    def _sequence(self, td: TensorDictBase, valid: torch.Tensor) -> TensorDict:
+        """``[B, T + 1]`` inputs: ``s_0..s_{T-1}`` and, after the last valid step, its next obs."""
+        B, T = td.shape
+        # use_root[:, t]: position t + 1 of the sequence is the root observation of step t + 1
+        use_root = torch.cat([valid[:, 1:], valid.new_zeros(B, 1)], dim=1)
+        out = {}
+        for key in self.obs_keys:
+            root, nxt = td.get(key), td.get(("next", key))
+            shifted = torch.cat([root[:, 1:], root[:, -1:]], dim=1)
+            cond = use_root.reshape(B, T, *([1] * (root.ndim - 2)))
+            out[key] = torch.cat([root[:, :1], torch.where(cond, shifted, nxt)], dim=1)
+        if self.state_keys:
+            ik = self.tensor_keys.is_init
+            is_init = td.get(ik).bool()
+            tail = torch.cat([is_init[:, 1:], is_init.new_zeros(B, 1, *is_init.shape[2:])], dim=1)
+            cond = use_root.reshape(B, T, *([1] * (is_init.ndim - 2)))
+            out[ik] = torch.cat([is_init[:, :1], tail & cond], dim=1)
+            for key, _ in self.state_keys:
+                if key not in td.keys(True):
+                    raise KeyError(
+                        f"SequenceDQNLoss: stored recurrent state {key!r} missing from the batch; "
+                        "append the network's primer to the env (env.append_transform(q.make_primer()))."
+                    )
+                h = td.get(key)
+                shifted = torch.cat([h[:, 1:], torch.zeros_like(h[:, :1])], dim=1)
+                cond = use_root.reshape(B, T, *([1] * (h.ndim - 2)))
+                out[key] = torch.cat([h[:, :1], torch.where(cond, shifted, torch.zeros_like(shifted))], dim=1)
+        return TensorDict(out, batch_size=[B, T + 1], device=td.device)
+
+    def _action_values(self, name: str, params: TensorDictParams, seq: TensorDict, grad: bool) -> torch.Tensor:
+        """Run network ``name`` with ``params`` over ``seq``; burn-in steps without gradient."""
+        net = getattr(self, name)
+        key = self.tensor_keys.action_value
+        with params.to_module(net, preserve_module_state=False):
+            if not grad:
+                with torch.no_grad():
+                    return net(seq.clone(False))[key]
+            b = self.burn_in
+            if b == 0 or not self.state_keys:
+                return net(seq.clone(False))[key]
+            with torch.no_grad():
+                warm = net(seq[:, :b].clone(False))
+            rest = seq[:, b:].clone(False)
+            for in_key, out_key in self.state_keys:
+                h = rest.get(in_key).clone()
+                h[:, 0] = warm.get(out_key)[:, -1]
+                rest.set(in_key, h)
+            return torch.cat([warm[key], net(rest)[key]], dim=1)
+
+    # ---------------------------------------------------------------- loss
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Compute the loss on a ``[B, T]`` slice (see class docstring for keys)."""
+        td = tensordict
+        if td.ndim != 2:
+            raise ValueError(f"SequenceDQNLoss expects a [B, T] TensorDict, got batch_size {td.batch_size}")
+        B, T = td.shape
+        if self.burn_in >= T:
+            raise ValueError(f"burn_in ({self.burn_in}) must be smaller than the slice length ({T})")
+        keys = self.tensor_keys
+        valid = td.get(keys.valid, None)
+        valid = torch.ones(B, T, dtype=torch.bool, device=td.device) if valid is None else valid.reshape(B, T).bool()
+        reward = td.get(("next", keys.reward))
+        terminated = td.get(("next", keys.terminated)).bool()
+        macro = td.get(("next", keys.macro_steps), None)
+        macro = torch.ones_like(reward, dtype=torch.long) if macro is None else macro
+        self._check_rows(td, valid, terminated)
+        action = td.get(keys.action).to(reward.dtype)
+
+        seq = self._sequence(td, valid)
+        next_values, chosen = [], []
+        for name in self._networks:
+            q = self._action_values(name, getattr(self, name + "_params"), seq, grad=True)
+            q_tgt = self._action_values(name, getattr(self, "target_" + name + "_params"), seq, grad=False)
+            chosen.append((q[:, :T] * action).sum(-1, keepdim=True))
+            selector = q[:, 1:].detach() if self.double_dqn else q_tgt[:, 1:]
+            a_star = selector.argmax(-1, keepdim=True)
+            next_values.append(q_tgt[:, 1:].gather(-1, a_star))
+        next_value = torch.stack(next_values, 0).min(0).values
+        target = td_target(reward, terminated, macro, next_value, self.gamma).detach()
+
+        mask = valid.clone()
+        mask[:, : self.burn_in] = False
+        mask = mask.unsqueeze(-1).to(reward.dtype)
+        weight = td.get("_weight", None)
+        weight = mask if weight is None else mask * weight.reshape(B, T, 1).to(reward.dtype)
+        denom = mask.sum().clamp(min=1.0)
+        loss = 0.0
+        for c in chosen:
+            if self.loss_function == "huber":
+                elem = F.smooth_l1_loss(c, target, reduction="none")
+            else:
+                elem = F.mse_loss(c, target, reduction="none")
+            loss = loss + (elem * weight).sum() / denom
+        delta = (chosen[0] - target).detach()
+        td.set(keys.priority, delta.abs() * mask)
+        td.set("td_target", target)
+        return TensorDict(
+            {
+                "loss": loss,
+                "td_error": ((delta.abs() * mask).sum() / denom),
+                "q_value": ((chosen[0].detach() * mask).sum() / denom),
+                "target_value": ((target * mask).sum() / denom),
+            },
+            batch_size=[],
+        )
+
+    def _check_rows(self, td: TensorDictBase, valid: torch.Tensor, terminated: torch.Tensor) -> None:
+        done = td.get(("next", self.tensor_keys.done), None)
+        trunc = td.get(("next", self.tensor_keys.truncated), None)
+        ended = trunc.bool() if trunc is not None else (done.bool() if done is not None else None)
+        if ended is None:
+            return
+        ended = ended.reshape(valid.shape) & ~terminated.reshape(valid.shape)
+        followed = torch.cat([valid[:, 1:], valid.new_zeros(valid.shape[0], 1)], dim=1)
+        if bool((ended & valid & followed).any()):
+            raise ValueError(
+                "SequenceDQNLoss: a row contains a truncated episode end before its last valid step; "
+                "rows must not cross episodes (sample with velcro_rl.replay / traj_key slices)."
+            )
