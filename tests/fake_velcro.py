@@ -39,7 +39,7 @@ DELTA = 0.06
 START_Z = 0.03
 LOST_HOLD_Z = 0.006
 STIFFNESS = 3000.0  # N/m, strip tension per metre of stretch
-BREAK_FORCE = 40.0  # N, mean hook strength
+BREAK_FORCE = 30.0  # N, mean hook strength
 
 _XML = """
 <mujoco model="fake_velcro">
@@ -54,9 +54,9 @@ _XML = """
     </body>
   </worldbody>
   <actuator>
-    <position name="ax" joint="gx" kp="3000" forcerange="-60 60" forcelimited="true"/>
-    <position name="ay" joint="gy" kp="3000" forcerange="-60 60" forcelimited="true"/>
-    <position name="az" joint="gz" kp="3000" forcerange="-60 60" forcelimited="true"/>
+    <position name="ax" joint="gx" kp="3000" forcerange="-40 40" forcelimited="true"/>
+    <position name="ay" joint="gy" kp="3000" forcerange="-40 40" forcelimited="true"/>
+    <position name="az" joint="gz" kp="3000" forcerange="-40 40" forcelimited="true"/>
   </actuator>
 </mujoco>
 """

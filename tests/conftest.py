@@ -1,0 +1,21 @@
+"""Shared pytest fixtures (add fixtures here; do not remove other people's)."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+
+
+@pytest.fixture
+def fake_velcro_factory():
+    """``factory(time_limit=200, privileged=False) -> dm_env_factory`` for ``make_env`` on the fake velcro env.
+
+    The returned ``dm_env_factory(seed)`` is a picklable ``functools.partial`` (works in ParallelEnv workers).
+    """
+    import fake_velcro
+
+    def build(time_limit: int = 200, privileged: bool = False):
+        return functools.partial(fake_velcro.factory, time_limit=time_limit, privileged=privileged)
+
+    return build
