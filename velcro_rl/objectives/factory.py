@@ -13,10 +13,13 @@ from velcro_rl.objectives.sequence_dqn import SequenceDQNLoss
 def make_target_updater(loss_module: SequenceDQNLoss, cfg: DQNConfig) -> TargetNetUpdater:
     """``HardUpdate`` (every ``cfg.hard_period`` steps) or ``SoftUpdate`` (``tau = cfg.soft_tau``).
 
-    Call ``updater.step()`` once after every optimiser step.
+    Call ``updater.step()`` once after every optimiser step. ``updater.state_dict()`` holds the
+    hard-update counter (checkpoint it).
     """
     if cfg.target_update == "hard":
-        return HardUpdate(loss_module, value_network_update_interval=cfg.hard_period)
+        # torchrl's HardUpdate copies when its counter (0, 1, ..., interval) reaches ``interval``, i.e.
+        # every ``interval + 1`` steps; ``hard_period - 1`` makes it copy exactly every hard_period steps.
+        return HardUpdate(loss_module, value_network_update_interval=cfg.hard_period - 1)
     return SoftUpdate(loss_module, tau=cfg.soft_tau)
 
 

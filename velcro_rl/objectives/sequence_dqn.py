@@ -63,9 +63,10 @@ class SequenceDQNLoss(LossModule):
     ``("next", "reward")``, ``("next", "terminated")``, optional ``("next", "truncated")``,
     ``("next", "done")``, ``("next", "macro_steps")``, ``"valid"``, ``"_weight"`` (importance weights
     of a prioritized sampler, ``[B*T]`` or ``[B, T]``); recurrent nets: ``"is_init"`` and the stored
-    states. Writes into the input: ``"td_error"`` ``[B, T, 1]`` (``|delta|``, 0 where excluded; for
-    priorities) and ``"td_target"``. Returns a TensorDict with ``"loss"`` (optimise this) and detached
-    diagnostics ``"td_error"``, ``"q_value"``, ``"target_value"``.
+    states. Writes into the input (all ``[B, T, 1]``, detached): ``"td_error"`` (``|delta|``, 0 where
+    excluded; for priorities), ``"td_target"`` and ``"q_value"`` (``Q(s_t, a_t)``, first network).
+    Returns a TensorDict with ``"loss"`` (optimise this) and the masked means ``"td_error"``,
+    ``"q_value"``, ``"target_value"`` (detached diagnostics).
 
     Args:
         value_network: Q-network TensorDict module writing ``"action_value"`` ``[..., A]``.
@@ -224,6 +225,7 @@ class SequenceDQNLoss(LossModule):
         delta = (chosen[0] - target).detach()
         td.set(keys.priority, delta.abs() * mask)
         td.set("td_target", target)
+        td.set("q_value", chosen[0].detach())
         return TensorDict(
             {
                 "loss": loss,

@@ -1,0 +1,328 @@
+"""Tests for velcro_rl.objectives: TD targets (gamma^k, terminal vs truncated), stored recurrent state,
+burn-in, double / clipped double Q, target updates, training."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from velcro_rl.modules import QNetConfig, build_q_network
+from velcro_rl.objectives import DQNConfig, SequenceDQNLoss, make_loss, td_target
+
+torch.set_num_threads(1)
+pytestmark = pytest.mark.filterwarnings("ignore:No target network updater:UserWarning")
+
+L, C = 8, 12
+
+
+def linear_q(weight: torch.Tensor) -> TensorDictModule:
+    """Q(s) = weight @ position: hand-computable values."""
+    lin = nn.Linear(6, 6, bias=False)
+    with torch.no_grad():
+        lin.weight.copy_(weight)
+    return TensorDictModule(lin, in_keys=["position"], out_keys=["action_value"])
+
+
+def onehot(i: int) -> list[float]:
+    return [1.0 if j == i else 0.0 for j in range(6)]
+
+
+def e(i: int, v: float) -> list[float]:
+    return [v * x for x in onehot(i)]
+
+
+def hand_batch() -> TensorDict:
+    """Three rows of three macro-steps (see test_td_targets_by_hand for the numbers)."""
+    z = [0.0] * 6
+    # row 0: terminal at t=2; row 1: truncated at t=2; row 2: two real steps, then padding
+    pos = [[e(1, 1), e(0, 2), e(2, 3)], [e(4, 1), e(5, 2), [1.0] * 6], [e(0, 3), e(1, 5), z]]
+    nxt = [[e(0, 2), e(2, 3), e(3, 4)], [e(5, 2), [1.0] * 6, e(3, 8)], [e(1, 5), e(5, 6), z]]
+    actions = [[1, 0, 2], [4, 5, 0], [0, 1, 0]]
+    reward = [[1.0, 2.0, 3.0], [0.5, 0.0, -1.0], [1.0, 1.0, 0.0]]
+    k = [[1, 2, 3], [1, 1, 2], [1, 4, 0]]
+    term = [[False, False, True], [False, False, False], [False, False, False]]
+    trunc = [[False, False, False], [False, False, True], [False, False, False]]
+    valid = [[True, True, True], [True, True, True], [True, True, False]]
+    B, T = 3, 3
+    return TensorDict(
+        {
+            "position": torch.tensor(pos),
+            "action": torch.stack([torch.tensor([onehot(a) for a in row]) for row in actions]).long(),
+            "valid": torch.tensor(valid).unsqueeze(-1),
+            "next": {
+                "position": torch.tensor(nxt),
+                "reward": torch.tensor(reward).unsqueeze(-1),
+                "macro_steps": torch.tensor(k).unsqueeze(-1),
+                "terminated": torch.tensor(term).unsqueeze(-1),
+                "truncated": torch.tensor(trunc).unsqueeze(-1),
+                "done": (torch.tensor(term) | torch.tensor(trunc)).unsqueeze(-1),
+            },
+        },
+        batch_size=[B, T],
+    )
+
+
+def test_td_targets_by_hand():
+    loss = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, double_dqn=True)
+    td = hand_batch()
+    out = loss(td)
+    expected = torch.tensor(
+        [
+            # r + 0.5**k * max Q(s'), terminal cuts the bootstrap
+            [1 + 0.5 * 2, 2 + 0.25 * 3, 3.0],
+            # truncation keeps it: -1 + 0.5**2 * 8
+            [0.5 + 0.5 * 2, 0 + 0.5 * 1, -1 + 0.25 * 8],
+            # the last real step bootstraps from its own next obs: 1 + 0.5**4 * 6; padding excluded
+            [1 + 0.5 * 5, 1 + 0.0625 * 6, 0.0],
+        ]
+    ).unsqueeze(-1)
+    valid = td["valid"]
+    torch.testing.assert_close(td["td_target"] * valid, expected)
+    chosen = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 1.0], [3.0, 5.0, 0.0]]).unsqueeze(-1)
+    torch.testing.assert_close(td["q_value"] * valid, chosen)
+    delta = (chosen - expected).abs() * valid
+    torch.testing.assert_close(td["td_error"], delta)
+    huber = torch.where(delta < 1, 0.5 * delta**2, delta - 0.5)
+    torch.testing.assert_close(out["loss"], huber.sum() / valid.sum())
+
+
+def test_one_gamma_per_primitive_not_per_decision():
+    reward = torch.zeros(3, 1)
+    k = torch.tensor([[1], [4], [8]])
+    y = td_target(reward, torch.zeros(3, 1, dtype=torch.bool), k, torch.ones(3, 1), 0.96)
+    torch.testing.assert_close(y, torch.tensor([[0.96], [0.96**4], [0.96**8]]))
+
+
+def test_l2_loss_option():
+    loss = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, loss_function="l2")
+    td = hand_batch()
+    out = loss(td)
+    delta = td["td_error"]
+    torch.testing.assert_close(out["loss"], (delta**2).sum() / td["valid"].sum())
+
+
+def _set_target_weight(loss, name: str, weight: torch.Tensor) -> None:
+    params = getattr(loss, name)
+    for key, val in params.items(True, True):
+        val.data.copy_(weight)
+
+
+def test_double_dqn_selects_with_online_evaluates_with_target():
+    rev = torch.flip(torch.eye(6), dims=[0]) * 10  # target Q(s)[i] = 10 * s[5 - i]
+    for double, t0 in [(True, 1.0 + 0.5 * 0.0), (False, 1.0 + 0.5 * 20.0)]:
+        loss = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, double_dqn=double)
+        _set_target_weight(loss, "target_value_network_params", rev)
+        td = hand_batch()
+        loss(td)
+        # row 0, t 0: s' = 2 e_0; online argmax 0 -> target Q[0] = 10 * s'[5] = 0; max target = 20
+        assert td["td_target"][0, 0, 0].item() == pytest.approx(t0)
+
+
+def test_clipped_double_q_takes_min_over_two_networks():
+    loss = SequenceDQNLoss(
+        linear_q(torch.eye(6)), gamma=0.5, clipped_double_q=True, value_network2=linear_q(-torch.eye(6))
+    )
+    assert len(list(loss.parameters())) == 2
+    td = hand_batch()
+    out = loss(td)
+    # net 1: max s' = 2; net 2: max(-s') = -min(s') = 0 -> min = 0 -> target 1 + 0.5 * 0
+    assert td["td_target"][0, 0, 0].item() == pytest.approx(1.0)
+    # row 1, t 1: s' = ones -> net 1: 1, net 2: -1 -> min -1 -> 0 + 0.5 * -1
+    assert td["td_target"][1, 1, 0].item() == pytest.approx(-0.5)
+    assert out["loss"].requires_grad
+
+
+def test_mid_row_truncation_is_rejected():
+    loss = SequenceDQNLoss(linear_q(torch.eye(6)))
+    td = hand_batch()
+    td["next", "truncated"][1, 0] = True
+    td["next", "done"][1, 0] = True
+    with pytest.raises(ValueError, match="truncated"):
+        loss(td)
+
+
+# ------------------------------------------------------------------------ recurrent: stored state
+def small_q(**kw):
+    base = dict(tactile_lstm_hidden=12, tactile_hidden=16, feature_dim=10, mlp_hidden=[24, 16], lstm_hidden=16)
+    base.update(kw)
+    return build_q_network(QNetConfig(**base))
+
+
+def collected_episode(q, B=2, T=12, seed=0):
+    """A [B, T] batch collected step by step (as a collector would, state carried via "next"), plus the
+    full-context Q values of every observation s_0 .. s_T."""
+    g = torch.Generator().manual_seed(seed)
+    lengths = torch.randint(1, L + 1, (B, T + 1), generator=g)
+    mask = torch.arange(L) < lengths.unsqueeze(-1)
+    obs = {"tactile": torch.randn(B, T + 1, L, C, generator=g) * mask.unsqueeze(-1), "tactile_mask": mask,
+           "position": torch.randn(B, T + 1, 6, generator=g)}
+    H = q.cfg.lstm_hidden
+    h, c = torch.zeros(B, 1, H), torch.zeros(B, 1, H)
+    hs, cs, values = [], [], []
+    with torch.no_grad():
+        for t in range(T + 1):
+            td = TensorDict({k: v[:, t] for k, v in obs.items()}, batch_size=[B])
+            td.update({"is_init": torch.full((B, 1), t == 0), "recurrent_state_h": h, "recurrent_state_c": c})
+            hs.append(h)
+            cs.append(c)
+            out = q(td)
+            values.append(out["action_value"])
+            h, c = out["next", "recurrent_state_h"], out["next", "recurrent_state_c"]
+    values = torch.stack(values, 1)
+    actions = torch.randint(6, (B, T), generator=g)
+    root = {k: v[:, :T] for k, v in obs.items()}
+    nxt = {k: v[:, 1:] for k, v in obs.items()}
+    data = TensorDict(
+        {
+            **root,
+            "is_init": torch.zeros(B, T, 1, dtype=torch.bool).index_fill_(1, torch.tensor([0]), True),
+            "recurrent_state_h": torch.stack(hs[:T], 1),
+            "recurrent_state_c": torch.stack(cs[:T], 1),
+            "action": nn.functional.one_hot(actions, 6),
+            "next": {
+                **nxt,
+                "recurrent_state_h": torch.stack(hs[1:], 1),
+                "recurrent_state_c": torch.stack(cs[1:], 1),
+                "reward": torch.randn(B, T, 1, generator=g),
+                "macro_steps": torch.randint(1, 5, (B, T, 1), generator=g),
+                "terminated": torch.zeros(B, T, 1, dtype=torch.bool),
+                "truncated": torch.zeros(B, T, 1, dtype=torch.bool),
+                "done": torch.zeros(B, T, 1, dtype=torch.bool),
+            },
+        },
+        batch_size=[B, T],
+    )
+    return data, values, actions
+
+
+def test_target_pass_starts_from_stored_state_full_context_reference():
+    torch.manual_seed(0)
+    q = small_q()
+    gamma = 0.9
+    data, ref, actions = collected_episode(q)
+    s = slice(5, 9)  # a slice starting mid-episode
+    batch = data[:, s].clone()
+    loss, _ = make_loss(q, DQNConfig(gamma=gamma))
+    loss(batch)
+    k = batch["next", "macro_steps"].float()
+    expected = batch["next", "reward"] + gamma**k * ref[:, 6:10].max(-1, keepdim=True).values
+    torch.testing.assert_close(batch["td_target"], expected, atol=1e-5, rtol=1e-5)
+    q_taken = ref[:, 5:9].gather(-1, actions[:, s].unsqueeze(-1))
+    torch.testing.assert_close(batch["q_value"], q_taken, atol=1e-5, rtol=1e-5)
+    # the reference really depends on the history: zero states give other next values
+    zero = data[:, s].clone()
+    for key in ("recurrent_state_h", "recurrent_state_c"):
+        zero.set(key, torch.zeros_like(zero[key]))
+    loss(zero)
+    assert (zero["td_target"] - expected).abs().max() > 1e-3
+
+
+def test_burn_in_warms_state_and_is_excluded_from_loss():
+    torch.manual_seed(0)
+    q = small_q()
+    data, ref, _ = collected_episode(q, seed=1)
+    batch0 = data[:, 2:8].clone()
+    loss0, _ = make_loss(q, DQNConfig(burn_in=0))
+    loss0(batch0)
+    batch2 = data[:, 2:8].clone()
+    batch2.set("position", batch2["position"].clone().requires_grad_(True))
+    loss2, _ = make_loss(q, DQNConfig(burn_in=2))
+    out2 = loss2(batch2)
+    # same values after the burn-in (the state is warmed up, not reset) ...
+    torch.testing.assert_close(batch2["q_value"][:, 2:], batch0["q_value"][:, 2:], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(batch2["td_target"], batch0["td_target"], atol=1e-5, rtol=1e-5)
+    # ... the first two steps carry no error and the loss is the mean over the others
+    assert torch.all(batch2["td_error"][:, :2] == 0) and torch.all(batch2["td_error"][:, 2:] > 0)
+    d = batch0["td_error"][:, 2:]
+    huber = torch.where(d < 1, 0.5 * d**2, d - 0.5)
+    torch.testing.assert_close(out2["loss"], huber.mean(), atol=1e-5, rtol=1e-5)
+    # no gradient flows into the burn-in steps
+    out2["loss"].backward()
+    grad = batch2["position"].grad
+    assert torch.all(grad[:, :2] == 0) and grad[:, 2:].abs().sum() > 0
+
+
+def test_training_step_reduces_loss_on_fixed_batch():
+    torch.manual_seed(0)
+    q = small_q()
+    data, _, _ = collected_episode(q, B=4, T=6, seed=2)
+    loss, updater = make_loss(q, DQNConfig(hard_period=10_000))
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    first = None
+    for _ in range(40):
+        out = loss(data.clone())
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        updater.step()
+        first = out["loss"].item() if first is None else first
+    assert out["loss"].item() < 0.3 * first
+
+
+def _flat(params):
+    return torch.cat([v.detach().reshape(-1) for _, v in sorted(params.items(True, True))])
+
+
+def _train_step(loss, opt, batch):
+    out = loss(batch.clone())
+    opt.zero_grad()
+    out["loss"].backward()
+    opt.step()
+
+
+def test_hard_update_copies_every_period_and_params_are_shared_with_policy():
+    torch.manual_seed(0)
+    q = small_q(recurrent=False)
+    data, _, _ = collected_episode(small_q(), B=2, T=4, seed=3)
+    data = data.exclude("recurrent_state_h", "recurrent_state_c", "is_init")
+    loss, updater = make_loss(q, DQNConfig(target_update="hard", hard_period=3))
+    # online parameters are the policy's own tensors; target parameters are not optimised
+    assert {id(p) for p in loss.parameters()} == {id(p) for p in q.parameters()}
+    opt = torch.optim.SGD(loss.parameters(), lr=0.1)
+    online, target = loss.value_network_params, loss.target_value_network_params
+    torch.testing.assert_close(_flat(online), _flat(target))
+    t0 = _flat(target).clone()
+    for i in range(1, 4):
+        _train_step(loss, opt, data)
+        updater.step()
+        if i < 3:
+            torch.testing.assert_close(_flat(target), t0)
+            assert not torch.allclose(_flat(online), t0)
+    torch.testing.assert_close(_flat(target), _flat(online))
+
+
+def test_soft_update_is_polyak_average():
+    torch.manual_seed(0)
+    q = small_q(recurrent=False)
+    data, _, _ = collected_episode(small_q(), B=2, T=4, seed=4)
+    data = data.exclude("recurrent_state_h", "recurrent_state_c", "is_init")
+    loss, updater = make_loss(q, DQNConfig(target_update="soft", soft_tau=0.25))
+    opt = torch.optim.SGD(loss.parameters(), lr=0.1)
+    t0 = _flat(loss.target_value_network_params).clone()
+    _train_step(loss, opt, data)
+    o1 = _flat(loss.value_network_params).clone()
+    updater.step()
+    torch.testing.assert_close(_flat(loss.target_value_network_params), 0.75 * t0 + 0.25 * o1)
+
+
+def test_reactive_and_no_force_networks_train_on_slices():
+    torch.manual_seed(0)
+    data, _, _ = collected_episode(small_q(), B=2, T=4, seed=5)
+    for q in (small_q(recurrent=False), small_q(use_tactile=False)):
+        batch = data if q.recurrent_state_keys else data.exclude("recurrent_state_h", "recurrent_state_c")
+        loss, _ = make_loss(q, DQNConfig())
+        out = loss(batch.clone())
+        out["loss"].backward()
+        assert torch.isfinite(out["loss"])
+        assert all(p.grad is not None for p in q.parameters())
+
+
+def test_missing_stored_state_is_an_error():
+    q = small_q()
+    data, _, _ = collected_episode(q, B=1, T=3, seed=6)
+    loss, _ = make_loss(q)
+    with pytest.raises(KeyError, match="primer"):
+        loss(data.exclude("recurrent_state_h"))
