@@ -1,0 +1,2 @@
+# No metrics backend (progress bar and console summary only).
+backend: none

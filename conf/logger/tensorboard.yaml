@@ -1,0 +1,2 @@
+# TensorBoard event files under <run_dir>/logs/<exp_name>.
+backend: tensorboard

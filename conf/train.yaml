@@ -1,0 +1,30 @@
+# velcro-rl training application: `python -m velcro_rl.train [group=option ...] [key=value ...]`.
+# Groups: env (case1 case2 case3 train), agent (multistep singlestep reactive), obs (full no_force
+# no_position), logger (wandb csv tensorboard none), experiment (smoke paper); `tau=1|2|4|8` is the
+# multi-step agent's maximum number of primitives per decision (a value: Hydra group names cannot be
+# numbers; singlestep and reactive always use 1).
+# Sweeps are plain multiruns, e.g. `python -m velcro_rl.train -m agent=multistep,singlestep obs=full,no_force`.
+defaults:
+  - train_schema
+  - _self_
+  - env: case1
+  - obs: full
+  - agent: multistep
+  - logger: wandb
+  - experiment: null
+
+tau: 8
+env:
+  tau: ${tau}
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [resume, run_dir, train.progress, logger]

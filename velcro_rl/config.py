@@ -1,0 +1,284 @@
+"""Structured configs of the training and evaluation applications, registered in Hydra's ConfigStore.
+
+The component configs (environment, Q-network, exploration, loss, replay) are the dataclasses their
+own packages define; this module only composes them with the application's settings (optimiser,
+loop budget, evaluation, checkpoints, logger). Because every node is typed, a misspelt key or a
+value of the wrong type fails when Hydra composes the config, naming the key, e.g.::
+
+    $ python -m velcro_rl.train optim.lrr=1e-3
+    Could not override 'optim.lrr'. ... Key 'lrr' not in 'OptimConfig'
+
+The YAML tree under ``conf/`` holds the groups (env, agent, obs, logger, experiment); the
+schemas here are registered as ``train_schema`` and ``evaluate_schema`` and used as the first entry
+of ``conf/train.yaml`` and ``conf/evaluate.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from velcro_rl.envs.torchrl_env import EnvConfig
+from velcro_rl.modules.config import ExplorationConfig, QNetConfig
+from velcro_rl.objectives import DQNConfig
+from velcro_rl.replay import ReplayConfig
+
+LEARNED_AGENTS = ("multistep", "singlestep", "reactive")
+BASELINE_AGENTS = ("geom_greedy", "open_loop")
+OPTIMIZERS = ("rmsprop", "adam", "sgd")
+
+
+@dataclass
+class AgentConfig:
+    """Which agent: a learned Q-network (``multistep``, ``singlestep``, ``reactive``) or a scripted
+    baseline (``geom_greedy``, ``open_loop``; evaluation only).
+
+    ``multistep`` is the recurrent Q-network with ``env.tau`` from the top-level ``tau``;
+    ``singlestep`` the same network with ``tau = 1``; ``reactive`` has no LSTM (``tau = 1``).
+    """
+
+    name: str = "multistep"
+    qnet: QNetConfig = field(default_factory=QNetConfig)
+
+
+@dataclass
+class OptimConfig:
+    """Optimiser of the Q-network (RMSProp by default, as the paper).
+
+    Attributes:
+        name: ``rmsprop``, ``adam`` or ``sgd``.
+        lr: learning rate (paper 2e-5, authors' code 5e-4).
+        alpha: RMSProp smoothing constant.
+        eps: denominator epsilon (RMSProp, Adam).
+        momentum: RMSProp / SGD momentum.
+        weight_decay: L2 penalty.
+        max_grad_norm: gradient-norm clip (``None`` disables it).
+    """
+
+    name: str = "rmsprop"
+    lr: float = 5e-4
+    alpha: float = 0.95
+    eps: float = 1e-5
+    momentum: float = 0.0
+    weight_decay: float = 0.0
+    max_grad_norm: Optional[float] = 10.0
+
+
+@dataclass
+class LoopConfig:
+    """Budget and cadence of the training loop. The run stops at the first budget reached.
+
+    Attributes:
+        total_frames: decisions (one per transition) to collect; ``None`` = no frame budget.
+        total_episodes: completed training episodes; ``None`` = no episode budget.
+        max_minutes: wall-clock budget of training (summed over resumes); ``None`` = none.
+        frames_per_batch: decisions per collector batch (all workers together).
+        init_random_frames: decisions collected with uniformly random actions first.
+        learning_starts: no gradient step before the replay holds this many decisions.
+        updates_per_batch: gradient steps after each collector batch.
+        progress: show a tqdm progress bar.
+    """
+
+    total_frames: Optional[int] = 200_000
+    total_episodes: Optional[int] = None
+    max_minutes: Optional[float] = 60.0
+    frames_per_batch: int = 50
+    init_random_frames: int = 0
+    learning_starts: int = 500
+    updates_per_batch: int = 8
+    progress: bool = True
+
+
+@dataclass
+class ValidationConfig:
+    """Periodic greedy evaluation on a fixed validation set of geometries (never the test sets).
+
+    The validation geometries are drawn from the training environment's distribution with the
+    seeds ``seed, seed + 1, ...`` (disjoint from the test sets' seeds).
+
+    Attributes:
+        every_frames: evaluate every this many collected decisions (0 disables periodic evaluation).
+        episodes: size of the validation set.
+        seed: first seed of the validation set.
+        at_end: evaluate once more when training stops.
+    """
+
+    every_frames: int = 5_000
+    episodes: int = 10
+    seed: int = 900_000
+    at_end: bool = True
+
+
+@dataclass
+class CheckpointConfig:
+    """When and what to checkpoint (always at the end of a run as well).
+
+    Attributes:
+        every_frames: checkpoint every this many collected decisions (0: only at the end).
+        every_minutes: also checkpoint when this much wall time passed since the last one.
+        keep: complete checkpoints kept in ``<run_dir>/checkpoints``.
+        save_replay: include the replay buffer (needed for an exact resume).
+    """
+
+    every_frames: int = 5_000
+    every_minutes: Optional[float] = 10.0
+    keep: int = 2
+    save_replay: bool = True
+
+
+@dataclass
+class LoggerConfig:
+    """Metrics backend: ``wandb`` (offline by default), ``csv``, ``tensorboard`` or ``none``."""
+
+    backend: str = "wandb"
+    project: str = "velcro-rl"
+    offline: bool = True
+    entity: Optional[str] = None
+    group: Optional[str] = None
+    tags: List[str] = field(default_factory=list)
+
+
+@dataclass
+class TrainConfig:
+    """The training application (``python -m velcro_rl.train``).
+
+    Attributes:
+        seed: seeds torch, numpy, python and the environment.
+        tau: the multi-step agent's maximum primitives per decision (1, 2, 4, 8 in the paper);
+            ``conf/train.yaml`` sets ``env.tau: ${tau}``, singlestep and reactive set ``env.tau: 1``.
+        device: torch device of the networks and updates.
+        resume: a run directory (or checkpoint) to continue; its saved config is used, with this
+            invocation's leaf overrides (e.g. ``train.max_minutes=120``) applied on top.
+        run_dir: where checkpoints/logs go; default: Hydra's output directory.
+        exp_name: run name on dashboards; default: derived from agent, obs, tau and env.
+        env_factory: ``"module:function"`` building the dm_control environment
+            (``factory(seed, **task_kwargs)``); default: the velcro simulator. Used by tests.
+    """
+
+    seed: int = 0
+    tau: int = 8
+    device: str = "cpu"
+    resume: Optional[str] = None
+    run_dir: Optional[str] = None
+    exp_name: Optional[str] = None
+    env_factory: Optional[str] = None
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    loss: DQNConfig = field(default_factory=DQNConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    train: LoopConfig = field(default_factory=LoopConfig)
+    eval: ValidationConfig = field(default_factory=ValidationConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
+@dataclass
+class EvaluateConfig:
+    """The evaluation application (``python -m velcro_rl.evaluate``).
+
+    Give either ``checkpoint=<run dir or checkpoint dir>`` (a learned agent; its saved env and
+    agent config are used) or ``agent=geom_greedy|open_loop`` (a scripted baseline on the raw
+    dm_control env built from ``env``).
+
+    Attributes:
+        checkpoint: run directory / checkpoint of a trained agent.
+        case: test case (1, 2 or 3): ``velcro_rl.envs.test_set(case)``.
+        episodes: evaluate the first N geometries of the set (``None``: all).
+        workers: parallel worker processes.
+        output: JSON file to write; default ``<run_dir>/eval/case<case>.json`` for a checkpoint,
+            else ``<hydra output dir>/eval_<agent>_case<case>.json``.
+        seed: seed of the baselines' randomness (open loop's direction) and of the env.
+        env_factory: as :attr:`TrainConfig.env_factory`, but ``factory(geometry, seed=...)``.
+        progress: show a progress bar.
+    """
+
+    checkpoint: Optional[str] = None
+    agent: Optional[AgentConfig] = None
+    env: EnvConfig = field(default_factory=EnvConfig)
+    case: int = 1
+    episodes: Optional[int] = None
+    workers: int = 1
+    output: Optional[str] = None
+    seed: int = 0
+    env_factory: Optional[str] = None
+    progress: bool = True
+
+
+def register_configs() -> None:
+    """Register the schemas (``train_schema``, ``evaluate_schema``) in Hydra's ConfigStore."""
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="evaluate_schema", node=EvaluateConfig)
+
+
+def to_dataclass(cls: type, node: Any) -> Any:
+    """Instantiate dataclass ``cls`` from a (Dict)Config node, recursively (runs ``__post_init__``)."""
+    if dataclasses.is_dataclass(node) and not isinstance(node, type):
+        return node
+    if isinstance(node, DictConfig):
+        node = OmegaConf.to_container(node, resolve=True)
+    node = dict(node or {})
+    kwargs = {}
+    hints = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in node.items():
+        if key not in hints:
+            raise ValueError(f"{cls.__name__} has no field {key!r}")
+        sub = _dataclass_type(cls, key)
+        kwargs[key] = to_dataclass(sub, value) if sub is not None and isinstance(value, dict) else value
+    return cls(**kwargs)
+
+
+def _dataclass_type(cls: type, name: str) -> type | None:
+    import typing
+
+    try:
+        hints = typing.get_type_hints(cls)
+    except Exception:  # noqa: BLE001
+        return None
+    hint = hints.get(name)
+    for candidate in (hint, *getattr(hint, "__args__", ())):
+        if isinstance(candidate, type) and dataclasses.is_dataclass(candidate):
+            return candidate
+    return None
+
+
+def validate_train_config(cfg: DictConfig | TrainConfig) -> None:
+    """Cross-field checks Hydra's typing cannot express; raises ``ValueError`` naming the key."""
+    name = cfg.agent.name
+    if name in BASELINE_AGENTS:
+        raise ValueError(
+            f"agent={name} is a scripted baseline: it has nothing to train; evaluate it with "
+            f"`python -m velcro_rl.evaluate agent={name} case=1`"
+        )
+    if name not in LEARNED_AGENTS:
+        raise ValueError(f"agent.name must be one of {LEARNED_AGENTS + BASELINE_AGENTS}, got {name!r}")
+    if int(cfg.env.tau) < 1:
+        raise ValueError(f"tau must be >= 1, got {cfg.env.tau}")
+    if name in ("singlestep", "reactive") and int(cfg.env.tau) != 1:
+        raise ValueError(f"agent={name} needs env.tau=1, got {cfg.env.tau}")
+    if name == "reactive" and cfg.agent.qnet.recurrent:
+        raise ValueError("agent=reactive needs agent.qnet.recurrent=false")
+    obs = cfg.env.obs
+    want_tactile, want_position = obs != "no_force", obs != "no_position"
+    if bool(cfg.agent.qnet.use_tactile) != want_tactile or bool(cfg.agent.qnet.use_position) != want_position:
+        raise ValueError(
+            f"env.obs={obs} disagrees with agent.qnet.use_tactile={cfg.agent.qnet.use_tactile} / "
+            f"use_position={cfg.agent.qnet.use_position}: select the ablation with the obs group (obs={obs})"
+        )
+    if cfg.optim.name not in OPTIMIZERS:
+        raise ValueError(f"optim.name must be one of {OPTIMIZERS}, got {cfg.optim.name!r}")
+    if cfg.train.frames_per_batch <= 0:
+        raise ValueError("train.frames_per_batch must be positive")
+    if cfg.train.total_frames is None and cfg.train.total_episodes is None and cfg.train.max_minutes is None:
+        raise ValueError("set at least one budget: train.total_frames, train.total_episodes or train.max_minutes")
+    if cfg.logger.backend not in ("wandb", "csv", "tensorboard", "none"):
+        raise ValueError(f"logger.backend must be wandb, csv, tensorboard or none, got {cfg.logger.backend!r}")
+
+
+register_configs()

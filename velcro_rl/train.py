@@ -1,0 +1,576 @@
+"""Training application: ``python -m velcro_rl.train`` (console script ``velcro-train``).
+
+Examples::
+
+    python -m velcro_rl.train                                   # default: multi-step DRQN, case 1, <= 60 min
+    python -m velcro_rl.train experiment=smoke logger=csv       # a complete run in a few minutes
+    python -m velcro_rl.train -m agent=multistep,singlestep obs=full,no_force,no_position   # Table I sweep
+    python -m velcro_rl.train -m tau=1,2,4,8                    # Table II (tau ablation)
+    python -m velcro_rl.train resume=outputs/2026-12-12/01-02-03 train.max_minutes=120
+
+Pipeline: ``make_env`` (with the Q-network's state primer) -> :class:`torchrl.collectors.Collector`
+(one transition per decision, epsilon-greedy) -> sequence replay -> double-DQN updates (RMSProp) ->
+periodic greedy validation on fixed geometries -> metrics (``train/``, ``eval/``, ``time/``) through
+a TorchRL logger -> atomic checkpoints in ``<run_dir>/checkpoints``.
+
+The run directory also holds ``config.yaml`` (resolved config), ``events.jsonl`` (checkpoints,
+resumes, validations) and ``summary.json`` (final counters and last validation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from velcro_rl import checkpoint as ckpt_lib
+from velcro_rl.config import (
+    TrainConfig,
+    to_dataclass,
+    validate_train_config,
+)
+from velcro_rl.envs.torchrl_env import EnvConfig
+from velcro_rl.metrics import flat_metrics, summarize
+
+log = logging.getLogger("velcro_rl.train")
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+GROUPS = ("env", "agent", "obs", "tau", "logger", "experiment")
+"""Config groups (their selection cannot change on resume)."""
+POLICY_INTERMEDIATES = ("tactile_feature", "q_embedding", "q_memory", "action_value", "chosen_action_value")
+"""Entries the Q-network writes during collection that the replay does not need."""
+COUNTERS = (
+    "frames",
+    "primitive_steps",
+    "episodes",
+    "updates",
+    "batches",
+    "train_seconds",
+    "restarts",
+    "traj_offset",
+    "max_traj_id",
+    "last_eval_frames",
+    "last_ckpt_frames",
+)
+
+
+# ------------------------------------------------------------------------------------------- config
+def schema_config(cfg: DictConfig | dict | TrainConfig) -> DictConfig:
+    """``cfg`` merged onto the typed :class:`TrainConfig` schema (wrong keys/types raise)."""
+    base = OmegaConf.structured(TrainConfig)
+    if isinstance(cfg, TrainConfig):
+        return OmegaConf.merge(base, OmegaConf.structured(cfg))
+    return OmegaConf.merge(base, cfg)
+
+
+def apply_leaf_overrides(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
+    """Apply ``key.path=value`` overrides to a (resumed) config; group selections are rejected."""
+    cfg = cfg.copy()
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        key = key.lstrip("+~")
+        if not sep or key in ("resume", "hydra") or key.startswith("hydra."):
+            continue
+        if key in GROUPS:
+            raise ValueError(
+                f"cannot change the config group {key!r} when resuming (got {item!r}); "
+                "resume keeps the run's saved config, only leaf values such as train.max_minutes can change"
+            )
+        OmegaConf.update(cfg, key, OmegaConf.create({"v": _parse_value(value)})["v"], merge=False)
+    return schema_config(cfg)
+
+
+def _parse_value(text: str) -> Any:
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def default_exp_name(cfg: DictConfig) -> str:
+    """``<agent>-<obs>-tau<tau>-<env>-s<seed>``."""
+    name = cfg.env.name if isinstance(cfg.env.name, str) else "geometry"
+    return f"{cfg.agent.name}-{cfg.env.obs}-tau{cfg.env.tau}-{name}-s{cfg.seed}"
+
+
+# ------------------------------------------------------------------------------------------ trainer
+class Trainer:
+    """One training run: builds every component from a config, runs the loop, checkpoints.
+
+    Args:
+        cfg: a :class:`TrainConfig`-shaped config (DictConfig, dict or dataclass).
+        run_dir: where checkpoints and logs go (default: ``cfg.run_dir`` or the current directory).
+        loader: a dm_control loader ``loader(name_or_geometry, seed=None, **kw)``; default from
+            ``cfg.env_factory`` (else ``velcro_rl.envs.load``).
+        overrides: when ``cfg.resume`` is set, leaf overrides applied on top of the saved config.
+    """
+
+    def __init__(self, cfg, run_dir: str | os.PathLike | None = None, loader=None, overrides: Sequence[str] = ()):
+        cfg = schema_config(cfg)
+        self.resume_state: dict | None = None
+        self.resume_dir: Path | None = None
+        if cfg.resume:
+            state, ckpt_dir = ckpt_lib.load_checkpoint(cfg.resume)
+            saved = schema_config(OmegaConf.create(state["config"]))
+            saved.resume = None
+            cfg = apply_leaf_overrides(saved, overrides)
+            self.resume_state, self.resume_dir = state, ckpt_dir
+            run_dir = ckpt_dir.parent.parent
+        validate_train_config(cfg)
+        self.cfg = cfg
+        self.run_dir = Path(run_dir or cfg.run_dir or os.getcwd()).resolve()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        from velcro_rl.factories import resolve_loader
+
+        self.loader = loader if loader is not None else resolve_loader(cfg.env_factory)
+        self.device = torch.device(cfg.device)
+        self.counters = {k: 0 for k in COUNTERS}
+        self.counters["train_seconds"] = 0.0
+        self.counters["max_traj_id"] = -1
+        self.last_eval: dict | None = None
+        self._built = False
+
+    # ------------------------------------------------------------------ building
+    def _dataclasses(self):
+        c = self.cfg
+        from velcro_rl.modules.config import ExplorationConfig, QNetConfig
+        from velcro_rl.objectives import DQNConfig
+        from velcro_rl.replay import ReplayConfig
+
+        self.env_cfg: EnvConfig = to_dataclass(EnvConfig, c.env)
+        self.qnet_cfg = to_dataclass(QNetConfig, c.agent.qnet)
+        self.explore_cfg = to_dataclass(ExplorationConfig, c.exploration)
+        self.loss_cfg = to_dataclass(DQNConfig, c.loss)
+        self.replay_cfg = to_dataclass(ReplayConfig, c.replay)
+
+    def build(self) -> None:
+        """Construct env, networks, loss, replay, optimiser, logger and collector (and resume)."""
+        from velcro_rl.envs.torchrl_env import make_env, normalizer_state
+        from velcro_rl.factories import train_factory
+        from velcro_rl.logging_utils import MetricLogger
+        from velcro_rl.modules import build_exploration, build_q_network
+        from velcro_rl.objectives import make_loss
+        from velcro_rl.replay import make_replay_buffer
+
+        c = self.cfg
+        torch.manual_seed(c.seed)
+        import random
+
+        import numpy as np
+
+        random.seed(c.seed)
+        np.random.seed(c.seed)
+        self._dataclasses()
+        rs = self.resume_state
+
+        self.qnet = build_q_network(self.qnet_cfg).to(self.device)
+        self.explore_policy, self.schedule = build_exploration(self.qnet.policy, self.explore_cfg)
+        self.loss_module, self.target_updater = make_loss(self.qnet, self.loss_cfg)
+        self.loss_module.to(self.device)
+        self.optimizer = make_optimizer(self.loss_module.parameters(), c.optim)
+        self.replay = make_replay_buffer(self.replay_cfg)
+
+        norm_state = rs["norm_state"] if rs is not None else None
+        if rs is not None:
+            self._load_state(rs)
+        # Each (re)start seeds its env differently so a resumed run sees new geometries.
+        env_cfg = dataclasses.replace(self.env_cfg, seed=self.env_cfg.seed + 7919 * self.counters["restarts"])
+        primer = self.qnet.make_primer()
+        self.env = make_env(
+            env_cfg,
+            policy_primers=[primer] if primer is not None else [],
+            norm_state=norm_state,
+            dm_env_factory=train_factory(self.loader, self.env_cfg.name, self.env_cfg.task_kwargs),
+        )
+        self.norm_state = normalizer_state(self.env)
+        if rs is not None:
+            ckpt_lib.restore_rng_state(rs["rng"])
+
+        run_id = rs.get("run_id") if rs is not None else None
+        self.exp_name = c.exp_name or default_exp_name(c)
+        self.logger = MetricLogger(
+            c.logger.backend,
+            self.run_dir,
+            self.exp_name,
+            run_id=run_id,
+            resume_step=self.counters["frames"] if rs is not None else None,
+            project=c.logger.project,
+            offline=c.logger.offline,
+            config=OmegaConf.to_container(c, resolve=True),
+            entity=c.logger.entity,
+            group=c.logger.group,
+            tags=list(c.logger.tags),
+        )
+        self.run_id = self.logger.run_id
+        self.collector = self._make_collector()
+        (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(c, resolve=True))
+        if rs is not None:
+            self._event(
+                "resume",
+                checkpoint=str(self.resume_dir),
+                **getattr(self, "resumed_replay", {"replay_size": 0, "replay_staged": 0}),
+                **{k: self.counters[k] for k in ("frames", "episodes", "updates", "batches")},
+            )
+        self._built = True
+
+    def _make_collector(self):
+        from torchrl.collectors import Collector
+        from torchrl.envs.utils import ExplorationType
+
+        t = self.cfg.train
+        random_left = max(0, int(t.init_random_frames) - int(self.counters["frames"]))
+        return Collector(
+            self.env,
+            self.explore_policy,
+            frames_per_batch=int(t.frames_per_batch),
+            total_frames=-1,
+            init_random_frames=random_left or None,
+            exploration_type=ExplorationType.RANDOM,
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Everything but the replay buffer (saved as an extra) needed to resume exactly."""
+        return {
+            "format": 1,
+            "config": OmegaConf.to_container(self.cfg, resolve=True),
+            "qnet": self.qnet.state_dict(),
+            "loss": self.loss_module.state_dict(),
+            "target_updater": {"counter": getattr(self.target_updater, "counter", None)},
+            "optimizer": self.optimizer.state_dict(),
+            "exploration": self.schedule.state_dict(),
+            "norm_state": self.norm_state,
+            "counters": dict(self.counters),
+            "replay_size": len(self.replay),
+            "replay_staged": int(getattr(self.replay, "num_staged", 0)),
+            "rng": ckpt_lib.capture_rng_state(),
+            "run_id": self.run_id,
+            "exp_name": self.exp_name,
+            "last_eval": self.last_eval,
+        }
+
+    def _load_state(self, s: dict) -> None:
+        self.qnet.load_state_dict(s["qnet"])
+        self.loss_module.load_state_dict(s["loss"])
+        counter = (s.get("target_updater") or {}).get("counter")
+        if counter is not None and hasattr(self.target_updater, "counter"):
+            self.target_updater.counter = counter
+        self.optimizer.load_state_dict(s["optimizer"])
+        self.schedule.load_state_dict(s["exploration"])
+        self.counters.update(s["counters"])
+        self.counters["restarts"] = int(self.counters.get("restarts", 0)) + 1
+        self.counters["traj_offset"] = int(self.counters["max_traj_id"]) + 1
+        self.last_eval = s.get("last_eval")
+        replay_dir = self.resume_dir / "replay"
+        if replay_dir.exists():
+            try:
+                self.replay.loads(str(replay_dir), flush_staged=False)
+            except Exception as err:  # noqa: BLE001
+                raise ckpt_lib.CheckpointError(f"cannot read the replay buffer in {replay_dir}: {err}") from err
+            got = (len(self.replay), int(self.replay.num_staged))
+            want = (int(s["replay_size"]), int(s.get("replay_staged", 0)))
+            if got != want:
+                raise ckpt_lib.CheckpointError(
+                    f"replay buffer in {replay_dir} holds {got[0]} stored + {got[1]} staged transitions, "
+                    f"the checkpoint recorded {want[0]} + {want[1]}"
+                )
+            self.resumed_replay = {"replay_size": got[0], "replay_staged": got[1]}
+            # The unfinished episodes of the killed collector will never continue: store them now.
+            self.replay.flush()
+        elif s["replay_size"]:
+            log.warning("checkpoint has no replay buffer (checkpoint.save_replay=false): starting empty")
+
+    def save(self) -> Path:
+        """Write a checkpoint now (atomic)."""
+        c = self.cfg.checkpoint
+        self.counters["last_ckpt_frames"] = self.counters["frames"]
+        extras = {"replay": lambda p: self.replay.dumps(str(p))} if c.save_replay else {}
+        path = ckpt_lib.save_checkpoint(self.run_dir, self.counters["frames"], self.state_dict(), extras, keep=c.keep)
+        self._last_ckpt_time = time.monotonic()
+        self._event("checkpoint", path=str(path), replay_size=len(self.replay),
+                    replay_staged=int(getattr(self.replay, "num_staged", 0)),
+                    **{k: self.counters[k] for k in ("frames", "episodes", "updates", "batches")})
+        return path
+
+    def _event(self, kind: str, **data) -> None:
+        with open(self.run_dir / "events.jsonl", "a") as f:
+            f.write(json.dumps({"event": kind, "time": time.time(), **data}) + "\n")
+
+    # ------------------------------------------------------------------ loop pieces
+    def validate(self) -> dict:
+        """Greedy episodes on the fixed validation set; returns the :func:`summarize` dict."""
+        from velcro_rl.rollouts import run_qnet_episodes
+
+        v = self.cfg.eval
+        t0 = time.monotonic()
+        geometries = [self.env_cfg.name] * int(v.episodes)
+        results = run_qnet_episodes(self.qnet, self.env_cfg, geometries, self.norm_state, self.loader, seed=v.seed)
+        summary = summarize(results)
+        summary["seconds"] = time.monotonic() - t0
+        self.counters["last_eval_frames"] = self.counters["frames"]
+        self.last_eval = {"frames": self.counters["frames"], **summary}
+        metrics = flat_metrics({k: v_ for k, v_ in summary.items() if k != "seconds"}, prefix="eval/")
+        metrics["time/eval_seconds"] = summary["seconds"]
+        self.logger.log(metrics, step=self.counters["frames"])
+        self._event("eval", frames=self.counters["frames"], **{k: summary[k] for k in ("eta", "G", "t_f", "episodes")})
+        return summary
+
+    def _update(self) -> dict[str, float]:
+        from torchrl.modules import set_recurrent_mode
+
+        c = self.cfg
+        stats: dict[str, list[float]] = {"loss": [], "td_error": [], "q_value": [], "grad_norm": []}
+        for _ in range(int(c.train.updates_per_batch)):
+            sample = self.replay.sample().to(self.device)
+            with set_recurrent_mode(True):
+                out = self.loss_module(sample)
+            loss = out["loss"]
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if c.optim.max_grad_norm is not None:
+                gn = torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), float(c.optim.max_grad_norm))
+            else:
+                gn = torch.zeros(())
+            self.optimizer.step()
+            self.target_updater.step()
+            if hasattr(self.replay, "update_priority") and "td_error" in sample.keys():
+                try:
+                    self.replay.update_priority(sample)
+                except Exception:  # noqa: BLE001 - uniform samplers have no priorities
+                    pass
+            self.counters["updates"] += 1
+            stats["loss"].append(float(loss.detach()))
+            stats["td_error"].append(float(out["td_error"]))
+            stats["q_value"].append(float(out["q_value"]))
+            stats["grad_norm"].append(float(gn))
+        return {f"train/{k}": sum(v) / len(v) for k, v in stats.items() if v}
+
+    def _budget_left(self) -> bool:
+        t, n = self.cfg.train, self.counters
+        if t.total_frames is not None and n["frames"] >= t.total_frames:
+            return False
+        if t.total_episodes is not None and n["episodes"] >= t.total_episodes:
+            return False
+        if t.max_minutes is not None and n["train_seconds"] >= 60.0 * t.max_minutes:
+            return False
+        return True
+
+    def _process_batch(self, batch) -> dict[str, float]:
+        if batch.ndim > 1:
+            batch = batch.reshape(-1)
+        # Trajectory ids restart at 0 with every collector: offset them past the ids already in the
+        # replay, so a resumed run never glues its first episode to the last stored one.
+        traj = batch.get(("collector", "traj_ids")) + int(self.counters["traj_offset"])
+        batch.set(("collector", "traj_ids"), traj)
+        self.counters["max_traj_id"] = max(int(self.counters["max_traj_id"]), int(traj.max()))
+        # Policy intermediates (features, Q-values) are recomputed by the loss: do not store them.
+        drop = [k for k in POLICY_INTERMEDIATES if k in batch.keys()]
+        self.replay.extend(batch.exclude(*drop) if drop else batch)
+        n = batch.numel()
+        nxt = batch.get("next")
+        done = nxt.get("done").reshape(-1)
+        n_done = int(done.sum())
+        macro = nxt.get("macro_steps", None)
+        prims = int(macro.sum()) if macro is not None else n
+        self.counters["frames"] += n
+        self.counters["primitive_steps"] += prims
+        self.counters["episodes"] += n_done
+        eps = self.schedule.step(frames=n, episodes=n_done)
+        metrics = {
+            "train/epsilon": eps,
+            "train/replay_size": float(len(self.replay)),
+            "train/episodes": float(self.counters["episodes"]),
+            "train/primitive_steps": float(self.counters["primitive_steps"]),
+            "train/reward_per_decision": float(nxt.get("reward").float().mean()),
+        }
+        if n_done:
+            ret = nxt.get("episode_reward")[done].float()
+            status = nxt.get("status")[done].float()
+            metrics["train/episode_return"] = float(ret.mean())
+            metrics["train/episode_success"] = float(status[:, 0].mean())
+            metrics["train/episode_lost_hold"] = float(status[:, 1].mean())
+            metrics["train/episode_peeled"] = float(status[:, 3].mean())
+            steps = nxt.get("step_count", None)
+            if steps is not None:
+                metrics["train/episode_decisions"] = float(steps[done].float().mean())
+        return metrics
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> dict:
+        """Train until a budget is reached; checkpoint at the end. Returns the final summary."""
+        if not self._built:
+            self.build()
+        c = self.cfg
+        t, n = c.train, self.counters
+        bar = None
+        if t.progress:
+            from tqdm.auto import tqdm
+
+            total = t.total_frames if t.total_frames is not None else None
+            bar = tqdm(total=total, initial=n["frames"], desc=self.exp_name, unit="dec", dynamic_ncols=True)
+        self._last_ckpt_time = time.monotonic()
+        start_frames = n["frames"]
+        start_seconds = n["train_seconds"]
+        t_start = time.monotonic()
+        interrupted = False
+        try:
+            if not self._budget_left():
+                pass
+            else:
+                it = iter(self.collector)
+                while True:
+                    t_iter = time.monotonic()
+                    batch = next(it)
+                    t_collect = time.monotonic() - t_iter
+                    metrics = self._process_batch(batch)
+                    n["batches"] += 1
+                    t_up = time.monotonic()
+                    if len(self.replay) >= max(1, int(t.learning_starts)) and n["frames"] >= int(t.init_random_frames):
+                        metrics.update(self._update())
+                        self.collector.update_policy_weights_()
+                    t_update = time.monotonic() - t_up
+                    n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
+                    rate = (n["frames"] - start_frames) / max(1e-9, time.monotonic() - t_start)
+                    metrics.update(
+                        {
+                            "time/collect_seconds": t_collect,
+                            "time/update_seconds": t_update,
+                            "time/decisions_per_second": rate,
+                            "time/train_minutes": n["train_seconds"] / 60.0,
+                            "train/updates": float(n["updates"]),
+                        }
+                    )
+                    self.logger.log(metrics, step=n["frames"])
+                    ev = int(c.eval.every_frames)
+                    if ev > 0 and int(c.eval.episodes) > 0 and n["frames"] - n["last_eval_frames"] >= ev:
+                        self.validate()
+                        n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
+                    if bar is not None:
+                        bar.update(batch.numel())
+                        post = {"eps": f"{metrics['train/epsilon']:.3f}", "ep": n["episodes"]}
+                        if "train/loss" in metrics:
+                            post["loss"] = f"{metrics['train/loss']:.3g}"
+                        if self.last_eval is not None:
+                            post["val_eta"] = f"{self.last_eval['eta']:.2f}"
+                        bar.set_postfix(post)
+                    if not self._budget_left():
+                        break
+                    if self._checkpoint_due():
+                        self.save()
+        except KeyboardInterrupt:
+            interrupted = True
+            log.warning("interrupted: writing a final checkpoint")
+        finally:
+            if bar is not None:
+                bar.close()
+        n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
+        if not interrupted and c.eval.at_end and int(c.eval.episodes) > 0 and n["last_eval_frames"] != n["frames"]:
+            self.validate()
+        path = self.save()
+        summary = {
+            "run_dir": str(self.run_dir),
+            "checkpoint": str(path),
+            "exp_name": self.exp_name,
+            "run_id": self.run_id,
+            "counters": dict(n),
+            "replay_size": len(self.replay),
+            "last_eval": self.last_eval,
+            "interrupted": interrupted,
+        }
+        ckpt_lib.atomic_write_text(self.run_dir / "summary.json", json.dumps(summary, indent=1, default=str))
+        return summary
+
+    def _checkpoint_due(self) -> bool:
+        c, n = self.cfg.checkpoint, self.counters
+        if int(c.every_frames) > 0 and n["frames"] - n["last_ckpt_frames"] >= int(c.every_frames):
+            return True
+        if c.every_minutes is not None and time.monotonic() - self._last_ckpt_time >= 60.0 * float(c.every_minutes):
+            return True
+        return False
+
+    def close(self) -> None:
+        """Release the collector, env and logger."""
+        for closer in (
+            lambda: self.collector.shutdown(),
+            lambda: self.env.close() if not self.env.is_closed else None,
+            lambda: self.logger.close(),
+        ):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def make_optimizer(params, cfg) -> torch.optim.Optimizer:
+    """RMSProp (default), Adam or SGD from an :class:`~velcro_rl.config.OptimConfig`."""
+    params = list(params)
+    if cfg.name == "rmsprop":
+        return torch.optim.RMSprop(params, lr=cfg.lr, alpha=cfg.alpha, eps=cfg.eps, momentum=cfg.momentum,
+                                   weight_decay=cfg.weight_decay)
+    if cfg.name == "adam":
+        return torch.optim.Adam(params, lr=cfg.lr, eps=cfg.eps, weight_decay=cfg.weight_decay)
+    if cfg.name == "sgd":
+        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    raise ValueError(f"optim.name must be rmsprop, adam or sgd, got {cfg.name!r}")
+
+
+def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = ()) -> dict:
+    """Run one training job programmatically (no Hydra needed); returns its summary dict."""
+    torch.set_num_threads(1)
+    trainer = Trainer(cfg, run_dir=run_dir, loader=loader, overrides=overrides)
+    try:
+        return trainer.run()
+    finally:
+        trainer.close()
+
+
+def _task_overrides() -> list[str]:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return list(HydraConfig.get().overrides.task)
+    except Exception:  # noqa: BLE001
+        return []
+
+
+def _hydra_output_dir() -> str | None:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return HydraConfig.get().runtime.output_dir
+    except Exception:  # noqa: BLE001
+        return None
+
+
+@hydra.main(version_base=None, config_path=CONF_DIR, config_name="train")
+def _hydra_main(cfg: DictConfig) -> float | None:
+    run_dir = cfg.run_dir or _hydra_output_dir()
+    summary = train(cfg, run_dir=run_dir, overrides=_task_overrides())
+    last = summary.get("last_eval") or {}
+    print(json.dumps({"run_dir": summary["run_dir"], "frames": summary["counters"]["frames"],
+                      "episodes": summary["counters"]["episodes"], "val_eta": last.get("eta"),
+                      "val_G": last.get("G")}))
+    eta = last.get("eta")
+    return None if eta is None or (isinstance(eta, float) and math.isnan(eta)) else float(eta)
+
+
+def main() -> None:
+    """Console-script entry point (``velcro-train``)."""
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()
