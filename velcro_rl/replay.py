@@ -88,7 +88,7 @@ class SequenceReplay:
 
     Stored / returned keys: everything given to :meth:`extend`, plus ``("replay", "episode")`` and
     ``"valid"``; samples also carry ``"index"`` (storage positions, ``[B, T]``) and, when
-    prioritized, ``"_weight"`` (importance weights).
+    prioritized, ``"priority_weight"`` (importance weights, used by the loss).
     """
 
     def __init__(self, cfg: ReplayConfig | None = None):
@@ -194,7 +194,11 @@ class SequenceReplay:
         eta = self.cfg.priority_eta
         prio = eta * err.max(-1).values + (1 - eta) * err.mean(-1)
         prio = prio.unsqueeze(-1).expand(td.shape[0], td.shape[1])
-        self.buffer.update_priority(td.get("index").reshape(-1), prio.reshape(-1).clamp(min=1e-6))
+        index = td.get("index")
+        index = index.reshape(td.numel(), *index.shape[td.ndim :])  # [B*T] or [B*T, 1] as sampled
+        if index.ndim == 2 and index.shape[-1] == 1:
+            index = index.squeeze(-1)
+        self.buffer.update_priority(index, prio.reshape(-1).clamp(min=1e-6))
 
     def __len__(self) -> int:
         """Stored decisions (padding included; staged ones excluded)."""

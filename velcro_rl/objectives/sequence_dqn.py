@@ -61,8 +61,8 @@ class SequenceDQNLoss(LossModule):
 
     In keys (``[B, T]``): the network's observation keys and ``("next", obs)``; ``"action"`` one-hot;
     ``("next", "reward")``, ``("next", "terminated")``, optional ``("next", "truncated")``,
-    ``("next", "done")``, ``("next", "macro_steps")``, ``"valid"``, ``"_weight"`` (importance weights
-    of a prioritized sampler, ``[B*T]`` or ``[B, T]``); recurrent nets: ``"is_init"`` and the stored
+    ``("next", "done")``, ``("next", "macro_steps")``, ``"valid"``, ``"priority_weight"`` (importance
+    weights of a prioritized sampler, ``[B, T]``); recurrent nets: ``"is_init"`` and the stored
     states. Writes into the input (all ``[B, T, 1]``, detached): ``"td_error"`` (``|delta|``, 0 where
     excluded; for priorities), ``"td_target"`` and ``"q_value"`` (``Q(s_t, a_t)``, first network).
     Returns a TensorDict with ``"loss"`` (optimise this) and the masked means ``"td_error"``,
@@ -88,6 +88,7 @@ class SequenceDQNLoss(LossModule):
         is_init: str = "is_init"
         valid: str = VALID
         priority: str = "td_error"
+        priority_weight: str = "priority_weight"
 
     value_network: TensorDictModule
     value_network_params: TensorDictParams
@@ -212,7 +213,7 @@ class SequenceDQNLoss(LossModule):
         mask = valid.clone()
         mask[:, : self.burn_in] = False
         mask = mask.unsqueeze(-1).to(reward.dtype)
-        weight = td.get("_weight", None)
+        weight = self._maybe_get_priority_weight(td)
         weight = mask if weight is None else mask * weight.reshape(B, T, 1).to(reward.dtype)
         denom = mask.sum().clamp(min=1.0)
         loss = 0.0
