@@ -19,3 +19,12 @@ def fake_velcro_factory():
         return functools.partial(fake_velcro.factory, time_limit=time_limit, privileged=privileged)
 
     return build
+
+
+@pytest.fixture(autouse=True, scope="session")
+def single_torch_thread():
+    """Two shared cores: one intra-op thread keeps small LSTM steps fast (TORCHRL_NOTES)."""
+    import torch
+
+    torch.set_num_threads(1)
+    yield

@@ -158,19 +158,20 @@ class SequenceReplay:
 
     def _write(self, episode: TensorDictBase) -> None:
         n = episode.shape[0]
+        device = episode.get(DONE_KEY).device
         if n < self.cfg.slice_len:
             if not self.cfg.pad_short:
                 return
             pad = torch.zeros_like(episode[:1]).expand(self.cfg.slice_len - n).clone()
             episode = episode.clone(False)
-            episode.set(VALID, torch.ones(n, 1, dtype=torch.bool, device=episode.device))
-            pad.set(VALID, torch.zeros(pad.shape[0], 1, dtype=torch.bool, device=episode.device))
+            episode.set(VALID, torch.ones(n, 1, dtype=torch.bool, device=device))
+            pad.set(VALID, torch.zeros(pad.shape[0], 1, dtype=torch.bool, device=device))
             episode = torch.cat([episode, pad], 0)
         else:
             episode = episode.clone(False)
-            episode.set(VALID, torch.ones(n, 1, dtype=torch.bool, device=episode.device))
+            episode.set(VALID, torch.ones(n, 1, dtype=torch.bool, device=device))
         m = episode.shape[0]
-        episode.set(EPISODE_KEY, torch.full((m,), self._next_episode, dtype=torch.long, device=episode.device))
+        episode.set(EPISODE_KEY, torch.full((m,), self._next_episode, dtype=torch.long, device=device))
         self._next_episode += 1
         self.buffer.extend(episode)
 

@@ -189,9 +189,9 @@ class SequenceDQNLoss(LossModule):
         if self.burn_in >= T:
             raise ValueError(f"burn_in ({self.burn_in}) must be smaller than the slice length ({T})")
         keys = self.tensor_keys
-        valid = td.get(keys.valid, None)
-        valid = torch.ones(B, T, dtype=torch.bool, device=td.device) if valid is None else valid.reshape(B, T).bool()
         reward = td.get(("next", keys.reward))
+        valid = td.get(keys.valid, None)
+        valid = torch.ones(B, T, dtype=torch.bool, device=reward.device) if valid is None else valid.reshape(B, T).bool()
         terminated = td.get(("next", keys.terminated)).bool()
         macro = td.get(("next", keys.macro_steps), None)
         macro = torch.ones_like(reward, dtype=torch.long) if macro is None else macro
