@@ -1,0 +1,174 @@
+"""Collection speed of the TorchRL velcro env, and the wrapper's overhead per primitive step.
+
+Measures, with a uniform random policy and one torch thread per process:
+
+* ``raw``: a bare dm_control loop (``env.step`` on ``velcro_rl.envs.load(name)``), ms per primitive step;
+* ``wrapped``: the full TorchRL pipeline at ``tau=1`` (DMControlWrapper + macro transform + DoubleToFloat
+  + normalisation + InitTracker/StepCounter/RewardSum), ``env.rollout``, ms per primitive step -- run
+  interleaved with ``raw`` (raw, wrapped, raw, ...) so both see the same machine load; medians of repeats;
+* primitive steps/s and decisions/s of the multi-step env (``--tau``, default 8) with 1 and 2 workers
+  (``ParallelEnv`` for 2).
+
+Prints a table, then as its LAST stdout line one JSON object with every figure. ``--fake`` runs on the fake
+env of tests/fake_velcro.py instead (its steps are ~100x cheaper, so its overhead ratio is not meaningful
+for the real simulator). ``--force-stats`` also prints the distribution of the per-primitive peak fingertip
+force under the random policy (what the force stop rule's threshold is compared with).
+
+Usage::
+
+    .venv/bin/python benchmarks/collection.py --name case1
+    .venv/bin/python benchmarks/collection.py --fake
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+from velcro_rl.envs.torchrl_env import EnvConfig, estimate_normalizer_state, make_dm_env, make_env  # noqa: E402
+
+
+def fake_factory(seed, time_limit=200):
+    """dm_env factory for the fake env (module level: picklable for ParallelEnv workers)."""
+    sys.path.insert(0, os.path.join(ROOT, "tests"))
+    import fake_velcro
+
+    return fake_velcro.load(seed=seed, time_limit=time_limit)
+
+
+def raw_ms_per_step(dm_env, steps: int, rng: np.random.Generator) -> float:
+    """Bare dm_control loop: ms per primitive step (auto-resets included)."""
+    n_actions = dm_env.action_spec().num_values
+    actions = rng.integers(0, n_actions, size=steps)
+    dm_env.reset()
+    t0 = time.perf_counter()
+    for a in actions:
+        ts = dm_env.step(a)
+        if ts.last():
+            dm_env.reset()
+    return 1e3 * (time.perf_counter() - t0) / steps
+
+
+def rollout_rates(env, decisions: int) -> tuple[float, float, float]:
+    """Random-policy ``env.rollout``: (ms per primitive, primitives/s, decisions/s), batch dims summed."""
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        td = env.rollout(decisions, break_when_any_done=False)
+        dt = time.perf_counter() - t0
+    primitives = int(td["next", "macro_steps"].sum())
+    n_decisions = td["next", "done"].numel()
+    return 1e3 * dt / primitives, primitives / dt, n_decisions / dt
+
+
+def update_steps_per_s(args) -> float | None:
+    """Hook for the training side: gradient updates per second (sequence DQN on replayed slices).
+
+    Returns ``None`` until implemented; when it returns a number it appears in the table and the JSON line
+    as ``update_steps_per_s``.
+    """
+    return None
+
+
+def force_stats(dm_env, steps: int, rng: np.random.Generator) -> dict:
+    """Quantiles of the per-primitive peak fingertip force max_t max(|F1|, |F2|) under random actions."""
+    peaks = []
+    dm_env.reset()
+    for a in rng.integers(0, dm_env.action_spec().num_values, size=steps):
+        ts = dm_env.step(a)
+        t = np.asarray(ts.observation["tactile"])
+        peaks.append(max(np.linalg.norm(t[:, 0:3], axis=1).max(), np.linalg.norm(t[:, 6:9], axis=1).max()))
+        if ts.last():
+            dm_env.reset()
+    q = np.quantile(peaks, [0.1, 0.25, 0.5, 0.75, 0.9])
+    return {f"force_q{int(p * 100)}": float(v) for p, v in zip([0.1, 0.25, 0.5, 0.75, 0.9], q)}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fake", action="store_true", help="use tests/fake_velcro.py instead of the simulator")
+    parser.add_argument("--name", default="case1", help="registered env for velcro_rl.envs.load")
+    parser.add_argument("--steps", type=int, default=None, help="primitive steps per overhead repeat")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--decisions", type=int, default=None, help="decisions per worker for the rates")
+    parser.add_argument("--tau", type=int, default=8)
+    parser.add_argument("--stop-rule", default="force", choices=["force", "displacement"])
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--force-stats", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    steps = args.steps or (2000 if args.fake else 100)
+    decisions = args.decisions or (500 if args.fake else 50)
+
+    factory = fake_factory if args.fake else None
+    cfg = EnvConfig(name=args.name, seed=0, tau=1, stop_rule=args.stop_rule, norm_steps=min(steps, 50))
+    norm_state = estimate_normalizer_state(cfg, factory)
+
+    dm_env = factory(0) if factory else make_dm_env(cfg, 0)
+    wrapped = make_env(cfg, norm_state=norm_state, dm_env_factory=factory)
+    raw_ms, wrapped_ms = [], []
+    raw_ms_per_step(dm_env, max(steps // 10, 5), rng)  # warm-up
+    rollout_rates(wrapped, max(steps // 10, 5))
+    for _ in range(args.repeats):
+        raw_ms.append(raw_ms_per_step(dm_env, steps, rng))
+        wrapped_ms.append(rollout_rates(wrapped, steps)[0])
+    wrapped.close()
+    raw_med, wrapped_med = statistics.median(raw_ms), statistics.median(wrapped_ms)
+    result = {
+        "env": "fake" if args.fake else str(args.name),
+        "raw_ms_per_step": raw_med,
+        "wrapped_ms_per_step": wrapped_med,
+        "overhead_ratio": wrapped_med / raw_med,
+        "overhead_ms_per_step": wrapped_med - raw_med,
+        "repeats": args.repeats,
+        "steps_per_repeat": steps,
+        "tau": args.tau,
+        "stop_rule": args.stop_rule,
+    }
+
+    macro_cfg = dataclasses.replace(cfg, tau=args.tau)
+    for workers in args.workers:
+        env = make_env(dataclasses.replace(macro_cfg, num_workers=workers), norm_state=norm_state,
+                       dm_env_factory=factory)
+        try:
+            rollout_rates(env, 3)  # warm-up (worker start-up is not timed)
+            _, prim_s, dec_s = rollout_rates(env, decisions)
+        finally:
+            env.close()
+        result[f"primitive_steps_per_s_w{workers}"] = prim_s
+        result[f"decisions_per_s_w{workers}"] = dec_s
+        result[f"primitives_per_decision_w{workers}"] = prim_s / dec_s
+
+    updates = update_steps_per_s(args)
+    if updates is not None:
+        result["update_steps_per_s"] = updates
+    if args.force_stats:
+        result.update(force_stats(dm_env, steps, rng))
+
+    print(f"collection benchmark on {result['env']} (1 torch thread per process, random policy)")
+    print(f"{'metric':<34}{'value':>12}")
+    for key, value in result.items():
+        if isinstance(value, float):
+            print(f"{key:<34}{value:>12.4g}")
+    print(f"raw ms/step repeats:     {[round(v, 4) for v in raw_ms]}")
+    print(f"wrapped ms/step repeats: {[round(v, 4) for v in wrapped_ms]}")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
