@@ -326,3 +326,23 @@ def test_missing_stored_state_is_an_error():
     loss, _ = make_loss(q)
     with pytest.raises(KeyError, match="primer"):
         loss(data.exclude("recurrent_state_h"))
+
+
+def test_burn_in_not_applied_to_slices_starting_an_episode():
+    torch.manual_seed(0)
+    q = small_q()
+    data, ref, _ = collected_episode(q, seed=7)
+    batch = data[:, 0:5].clone()  # starts at is_init: exact zero state, nothing to warm up
+    batch.set("position", batch["position"].clone().requires_grad_(True))
+    loss, _ = make_loss(q, DQNConfig(burn_in=2))
+    out = loss(batch)
+    assert torch.all(batch["td_error"] > 0)
+    torch.testing.assert_close(batch["q_value"], ref[:, :5].gather(-1, batch["action"].argmax(-1, keepdim=True)),
+                               atol=1e-5, rtol=1e-5)
+    out["loss"].backward()
+    assert torch.all(batch["position"].grad.abs().sum(-1) > 0)
+    # a short padded episode (2 real steps) still contributes with burn-in 2
+    short = data[:, 0:4].clone()
+    short.set("valid", torch.tensor([True, True, False, False]).expand(2, 4).unsqueeze(-1).clone())
+    out = loss(short)
+    assert out["loss"] > 0 and torch.all(short["td_error"][:, :2] > 0)

@@ -20,7 +20,9 @@ class DQNConfig:
             ``soft_tau`` each step).
         hard_period: optimiser steps between hard target copies.
         soft_tau: Polyak factor, ``target <- (1 - tau) target + tau online``.
-        burn_in: first steps of each slice only warm up the recurrent state (no gradient, no loss; R2D2).
+        burn_in: first steps of each slice that starts mid-episode only warm up the recurrent state
+            (no gradient, no loss; R2D2). Slices starting an episode use every step. Ignored for a
+            reactive network. Sample ``slice_len`` = learning steps + ``burn_in``.
         clipped_double_q: the authors' variant, two independently initialised online networks (each with
             its own target) trained on the same target ``r + gamma^k min_i Q_i'(s', a_i*)``.
         loss: ``"huber"`` (smooth L1) or ``"l2"`` (squared error).

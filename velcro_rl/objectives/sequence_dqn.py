@@ -51,8 +51,10 @@ class SequenceDQNLoss(LossModule):
     * TD target ``r + gamma**k (1 - terminated) Q_target(s', a*)`` with ``k = ("next", "macro_steps")``
       (1 if absent), ``a* = argmax Q_online(s')`` (double DQN) or ``argmax Q_target(s')``.
       Truncation does not cut bootstrapping.
-    * ``burn_in`` first steps of each row run without gradient to warm up the state; the loss covers
-      only the later steps. Steps with ``"valid"`` False (replay padding) are excluded.
+    * ``burn_in`` (recurrent nets only): in rows that start mid-episode, the first ``burn_in`` steps
+      only warm up the stored (possibly stale) state: no loss, no gradient (R2D2). Rows that start an
+      episode (``is_init`` at step 0) have an exact initial state and are trained on every step, so
+      short, padded episodes still contribute. Steps with ``"valid"`` False (padding) are excluded.
     * ``clipped_double_q``: a second online network (and target); both regress on
       ``r + gamma^k (1 - term) min_i Q_i_target(s', a_i*)``.
 
@@ -160,24 +162,38 @@ class SequenceDQNLoss(LossModule):
         return TensorDict(out, batch_size=[B, T + 1], device=td.device)
 
     def _action_values(self, name: str, params: TensorDictParams, seq: TensorDict, grad: bool) -> torch.Tensor:
-        """Run network ``name`` with ``params`` over ``seq``; burn-in steps without gradient."""
+        """Run network ``name`` with ``params`` over ``seq`` (``[B, T + 1]``) -> ``[B, T + 1, A]``.
+
+        With ``grad`` and burn-in, the first ``burn_in`` steps run as a separate chunk whose final state
+        seeds the rest; the state is detached for rows that start mid-episode (no gradient into the
+        burn-in) and kept attached for rows that start an episode (their state is exact, see forward).
+        """
         net = getattr(self, name)
         key = self.tensor_keys.action_value
         with params.to_module(net, preserve_module_state=False):
             if not grad:
                 with torch.no_grad():
                     return net(seq.clone(False))[key]
-            b = self.burn_in
-            if b == 0 or not self.state_keys:
+            b = self._burn_in
+            if b == 0:
                 return net(seq.clone(False))[key]
-            with torch.no_grad():
-                warm = net(seq[:, :b].clone(False))
+            warm = net(seq[:, :b].clone(False))
             rest = seq[:, b:].clone(False)
+            starts_episode = seq.get(self.tensor_keys.is_init)[:, 0].reshape(-1)
+            restart = rest.get(self.tensor_keys.is_init)[:, 0].reshape(-1)
             for in_key, out_key in self.state_keys:
                 h = rest.get(in_key).clone()
-                h[:, 0] = warm.get(out_key)[:, -1]
+                final = warm.get(out_key)[:, -1]
+                shape = (-1,) + (1,) * (final.ndim - 1)
+                final = torch.where(starts_episode.view(shape), final, final.detach())
+                # a row whose episode (re)starts exactly after the burn-in keeps its stored state
+                h[:, 0] = torch.where(restart.view(shape), h[:, 0], final)
                 rest.set(in_key, h)
             return torch.cat([warm[key], net(rest)[key]], dim=1)
+
+    @property
+    def _burn_in(self) -> int:
+        return self.burn_in if self.state_keys else 0
 
     # ---------------------------------------------------------------- loss
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -211,7 +227,10 @@ class SequenceDQNLoss(LossModule):
         target = td_target(reward, terminated, macro, next_value, self.gamma).detach()
 
         mask = valid.clone()
-        mask[:, : self.burn_in] = False
+        if self._burn_in:
+            # burn-in only where the stored state may be stale: rows that start mid-episode
+            starts_episode = td.get(keys.is_init).reshape(B, T)[:, 0]
+            mask[:, : self._burn_in] &= starts_episode.unsqueeze(-1)
         mask = mask.unsqueeze(-1).to(reward.dtype)
         weight = self._maybe_get_priority_weight(td)
         weight = mask if weight is None else mask * weight.reshape(B, T, 1).to(reward.dtype)
