@@ -282,3 +282,20 @@ def test_exploration_replaces_action_only_when_exploring():
     torch.testing.assert_close(explored["action_value"], q(td.clone())["action_value"])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         assert torch.equal(policy(td.clone())["action"], greedy)
+
+
+def test_tactile_length_buckets_do_not_change_features():
+    torch.manual_seed(0)
+    from velcro_rl.modules import TactileSequenceNet
+
+    net = TactileSequenceNet(C, lstm_hidden=8, hidden=8, feature_dim=4, buckets=4)
+    obs = random_obs(17, seed=8)
+    obs["tactile_mask"][3] = False  # one empty row
+    bucketed = net(obs["tactile"], obs["tactile_mask"])
+    net.buckets = 1
+    torch.testing.assert_close(bucketed, net(obs["tactile"], obs["tactile_mask"]))
+    # reference: run each row alone on exactly its valid samples
+    for i in (0, 5, 16):
+        n = int(obs["tactile_mask"][i].sum())
+        out, _ = net.lstm(obs["tactile"][i : i + 1, :n])
+        torch.testing.assert_close(bucketed[i], net.mlp(out[0, -1]))

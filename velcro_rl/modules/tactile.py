@@ -16,7 +16,7 @@ class TactileSequenceNet(nn.Module):
     """``(tactile [..., L, C], mask [..., L]) -> z [..., feature_dim]``.
 
     The valid samples (``mask`` True) are moved to the front in their original order, the LSTM runs over
-    them as a packed sequence, and its state after the last valid sample goes through
+    them, and its output at the last valid sample goes through
     ``Linear -> ReLU -> Linear``. Padding (masked-out samples, wherever they are) therefore cannot change
     the result. A sequence with no valid sample (e.g. the reset observation, before any action) gives
     an LSTM summary of zeros.
@@ -26,10 +26,14 @@ class TactileSequenceNet(nn.Module):
         lstm_hidden: LSTM hidden size.
         hidden: width of the first linear layer.
         feature_dim: size of ``z``.
+        buckets: rows are grouped by valid length into this many LSTM calls (speed only).
     """
 
-    def __init__(self, channels: int = 12, lstm_hidden: int = 234, hidden: int = 512, feature_dim: int = 150):
+    def __init__(
+        self, channels: int = 12, lstm_hidden: int = 234, hidden: int = 512, feature_dim: int = 150, buckets: int = 4
+    ):
         super().__init__()
+        self.buckets = max(1, int(buckets))
         self.lstm = nn.LSTM(channels, lstm_hidden, batch_first=True)
         self.mlp = nn.Sequential(nn.Linear(lstm_hidden, hidden), nn.ReLU(), nn.Linear(hidden, feature_dim))
         self.feature_dim = feature_dim
@@ -48,12 +52,15 @@ class TactileSequenceNet(nn.Module):
         order = torch.argsort((~m).to(torch.int8), dim=-1, stable=True)
         x = torch.gather(x, 1, order.unsqueeze(-1).expand(-1, -1, channels))
         lengths = m.sum(-1)
-        packed = nn.utils.rnn.pack_padded_sequence(
-            x, lengths.clamp(min=1).cpu(), batch_first=True, enforce_sorted=False
-        )
-        _, (h, _) = self.lstm(packed)
-        h = h[-1]  # [N, hidden], state after the last valid sample
-        h = torch.where((lengths > 0).unsqueeze(-1), h, torch.zeros_like(h))
+        # Rows sorted by length run in a few buckets, each unpacked up to its longest valid prefix; the
+        # output at each row's last valid sample is kept. The LSTM is causal, so the padding after it
+        # cannot reach it. (On CPU the backward pass of a packed sequence is ~7x slower than this.)
+        h = x.new_zeros(n, hidden_size)
+        for rows in torch.argsort(lengths).chunk(self.buckets):
+            lens = lengths[rows]
+            out, _ = self.lstm(x[rows, : max(int(lens.max()), 1)])
+            last = out[torch.arange(rows.numel(), device=out.device), (lens - 1).clamp(min=0)]
+            h = h.index_copy(0, rows, torch.where((lens > 0).unsqueeze(-1), last, torch.zeros_like(last)))
         return h.reshape(*lead, hidden_size)
 
     def forward(self, tactile: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:  # noqa: D102
