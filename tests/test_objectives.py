@@ -346,3 +346,25 @@ def test_burn_in_not_applied_to_slices_starting_an_episode():
     short.set("valid", torch.tensor([True, True, False, False]).expand(2, 4).unsqueeze(-1).clone())
     out = loss(short)
     assert out["loss"] > 0 and torch.all(short["td_error"][:, :2] > 0)
+
+
+def test_loss_and_updater_state_dicts_restore_target_and_counter():
+    torch.manual_seed(0)
+    data, _, _ = collected_episode(small_q(), B=2, T=4, seed=8)
+    data = data.exclude("recurrent_state_h", "recurrent_state_c", "is_init")
+    loss, updater = make_loss(small_q(recurrent=False), DQNConfig(target_update="hard", hard_period=5))
+    opt = torch.optim.SGD(loss.parameters(), lr=0.1)
+    for _ in range(3):
+        _train_step(loss, opt, data)
+        updater.step()
+    loss_state, upd_state = loss.state_dict(), updater.state_dict()
+    loss2, updater2 = make_loss(small_q(recurrent=False), DQNConfig(target_update="hard", hard_period=5))
+    loss2.load_state_dict(loss_state)
+    updater2.load_state_dict(upd_state)
+    torch.testing.assert_close(_flat(loss2.value_network_params), _flat(loss.value_network_params))
+    torch.testing.assert_close(_flat(loss2.target_value_network_params), _flat(loss.target_value_network_params))
+    assert not torch.allclose(_flat(loss2.target_value_network_params), _flat(loss2.value_network_params))
+    for _ in range(2):  # steps 4 and 5: the copy happens at 5 in both
+        updater.step()
+        updater2.step()
+    torch.testing.assert_close(_flat(loss2.target_value_network_params), _flat(loss2.value_network_params))
