@@ -368,3 +368,19 @@ def test_loss_and_updater_state_dicts_restore_target_and_counter():
         updater.step()
         updater2.step()
     torch.testing.assert_close(_flat(loss2.target_value_network_params), _flat(loss2.value_network_params))
+
+
+def test_clipped_double_q_default_second_network_is_independent():
+    torch.manual_seed(0)
+    q = small_q()
+    data, _, _ = collected_episode(q, B=2, T=4, seed=9)
+    loss, updater = make_loss(q, DQNConfig(clipped_double_q=True, target_update="soft", soft_tau=0.5))
+    p1, p2 = _flat(loss.value_network_params), _flat(loss.value_network2_params)
+    assert p1.shape == p2.shape and not torch.allclose(p1, p2)
+    assert len(list(loss.parameters())) == 2 * len(list(q.parameters()))
+    out = loss(data.clone())
+    out["loss"].backward()
+    assert all(p.grad is not None for p in loss.parameters())
+    t2 = _flat(loss.target_value_network2_params).clone()
+    updater.step()  # both target networks follow their own online network
+    torch.testing.assert_close(_flat(loss.target_value_network2_params), 0.5 * t2 + 0.5 * p2)

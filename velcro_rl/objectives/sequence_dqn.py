@@ -13,6 +13,7 @@ from torch import nn
 from torchrl.modules import GRUModule, LSTMModule
 from torchrl.objectives import LossModule
 
+from velcro_rl.modules.layers import reset_parameters
 from velcro_rl.objectives.targets import td_target
 
 VALID = "valid"
@@ -125,9 +126,7 @@ class SequenceDQNLoss(LossModule):
         if clipped_double_q:
             if value_network2 is None:
                 value_network2 = copy.deepcopy(value_network)
-                for sub in value_network2.modules():
-                    if sub is not value_network2 and hasattr(sub, "reset_parameters"):
-                        sub.reset_parameters()
+                reset_parameters(value_network2)
             self.convert_to_functional(value_network2, "value_network2", create_target_params=True)
             self._networks.append("value_network2")
 
