@@ -384,3 +384,9 @@ def test_clipped_double_q_default_second_network_is_independent():
     t2 = _flat(loss.target_value_network2_params).clone()
     updater.step()  # both target networks follow their own online network
     torch.testing.assert_close(_flat(loss.target_value_network2_params), 0.5 * t2 + 0.5 * p2)
+
+
+def test_flat_batches_are_rejected():
+    loss = SequenceDQNLoss(linear_q(torch.eye(6)))
+    with pytest.raises(ValueError, match=r"\[B, T\]"):
+        loss(hand_batch().reshape(-1))

@@ -247,3 +247,22 @@ def test_collector_replay_loss_on_fake_env(fake_velcro_factory):
     opt.step()
     updater.step()
     assert torch.isfinite(out["loss"]) and batch["td_error"].shape == (8, 3, 1)
+
+
+def test_circular_overwrite_keeps_slices_inside_episodes():
+    g = torch.Generator().manual_seed(1)
+    lengths = [torch.randint(1, 12, (30,), generator=g).tolist() for _ in range(2)]
+    col = FakeCollector(lengths, frames=4)
+    rb = make_replay_buffer(ReplayConfig(capacity=53, slice_len=4, batch_size=64))
+    fill(rb, col)
+    assert len(rb) == 53 and rb.num_episodes == 60
+    for _ in range(20):
+        s = rb.sample()
+        eps = s[EPISODE_KEY]
+        assert (eps == eps[:, :1]).all()
+        valid = s["valid"].squeeze(-1)
+        tid, t = s["obs"][..., 0], s["obs"][..., 1]
+        for b in range(s.shape[0]):
+            n = int(valid[b].sum())
+            assert valid[b, :n].all() and (tid[b, :n] == tid[b, 0]).all()
+            assert torch.equal(t[b, :n], t[b, 0] + torch.arange(n).float())
