@@ -144,11 +144,11 @@ class FakeVelcroTask(base.Task):
             force = self._tension(physics.gripper_position())
             noise = self.random.normal(0.0, 0.05, size=S.TACTILE_CHANNELS)
             half = -0.5 * force  # the fingers feel the reaction
-            lever = np.array([0.0, 0.0, 0.01])
+            torque = 0.01 * np.array([-half[1], half[0], 0.0])  # (0, 0, 1 cm) x half
             self._tactile[i, 0:3] = half
-            self._tactile[i, 3:6] = np.cross(lever, half)
+            self._tactile[i, 3:6] = torque
             self._tactile[i, 6:9] = half
-            self._tactile[i, 9:12] = np.cross(-lever, half)
+            self._tactile[i, 9:12] = -torque
             self._tactile[i] += noise
         physics.apply_force(np.zeros(3))
         self._lost_hold = physics.gripper_position()[2] < LOST_HOLD_Z

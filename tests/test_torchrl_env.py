@@ -372,6 +372,8 @@ def test_eval_env_plays_geometries_in_order(fake_velcro_factory):
     env = make_eval_env(cfg, geometries, geometry_loader=yaw_loader)
     check_env_specs(env, seed=None)  # resets once more: restart from a fresh env below
     env = make_eval_env(cfg, geometries, geometry_loader=yaw_loader)
+    env.reset()
+    env.set_seed(0)  # resets the dm_control env again: must not skip geometry 0
     td = env.rollout(60, break_when_any_done=False)
     starts = torch.cat([torch.tensor([True]), td["next", "done"].squeeze(-1)[:-1]])
     index = td[GEOMETRY_INDEX].squeeze(-1)[starts].tolist()

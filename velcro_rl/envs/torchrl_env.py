@@ -276,7 +276,10 @@ def _parallel(cfg, norm_state, policy_primers, factories) -> ParallelEnv:
         for i in range(cfg.num_workers)
     ]
     # num_threads: leave the caller's thread count alone (ParallelEnv would raise it to workers + 1)
-    return ParallelEnv(cfg.num_workers, fns, num_threads=torch.get_num_threads(), num_sub_threads=1)
+    # metadata_from_workers: specs come from the workers, no extra simulator is built in this process
+    return ParallelEnv(
+        cfg.num_workers, fns, num_threads=torch.get_num_threads(), num_sub_threads=1, metadata_from_workers=True
+    )
 
 
 def _remember_norm_state(env: EnvBase, norm_state: dict | None) -> None:
@@ -306,10 +309,11 @@ def normalizer_state(env: EnvBase) -> dict[str, dict[str, torch.Tensor]] | None:
 class GeometryCycleEnvironment(control.Environment):
     """A ``control.Environment`` that plays a fixed list of geometries, one per episode, in order.
 
-    The first episode uses ``items[0]``; every later reset (including dm_control's auto-reset on the
-    ``step`` after a last step) loads the next geometry, wrapping around at the end. Each observation carries
-    ``geometry_index`` (int64 ``[1]``, the geometry's index in the full evaluation list) so results can be
-    matched to geometries even if an extra reset skipped one.
+    The first episode uses ``items[0]``; every later reset that follows at least one step (including
+    dm_control's auto-reset on the ``step`` after a last step) loads the next geometry, wrapping around at the
+    end. A reset with no step since the previous one (``set_seed``, a spec check, a double reset) replays the
+    current geometry instead of skipping it. Each observation carries ``geometry_index`` (int64 ``[1]``, the
+    geometry's index in the full evaluation list) so results can always be matched to geometries.
 
     Args:
         items: ``(geometry_index, geometry, seed)`` triples.
@@ -322,7 +326,7 @@ class GeometryCycleEnvironment(control.Environment):
         self._cycle_items = list(items)
         self._cycle_loader = loader
         self._cycle_pos = 0
-        self._cycle_started = False
+        self._cycle_stepped = False
         self._adopt(0)
 
     def _adopt(self, pos: int) -> None:
@@ -345,15 +349,18 @@ class GeometryCycleEnvironment(control.Environment):
         return timestep
 
     def reset(self):
-        """Load the next geometry (not on the very first reset) and start its episode."""
-        if self._cycle_started:
+        """Load the next geometry (if the current one was played) and start its episode."""
+        if self._cycle_stepped:
             self._cycle_pos = (self._cycle_pos + 1) % len(self._cycle_items)
             self._adopt(self._cycle_pos)
-        self._cycle_started = True
+        self._cycle_stepped = False
         return self._tag(super().reset())
 
     def step(self, action):
         """dm_control step; the auto-reset after a last step goes through :meth:`reset`."""
+        if self._reset_next_step:
+            return self.reset()
+        self._cycle_stepped = True
         return self._tag(super().step(action))
 
     def observation_spec(self):
