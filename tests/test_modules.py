@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import math
 
 import pytest
@@ -143,7 +142,8 @@ def test_recurrent_slice_starting_mid_episode_uses_stored_state():
         ref, hs, cs = stepwise(q, obs, is_init)
         s = slice(4, 9)
         td = TensorDict({k: v[:, s] for k, v in obs.items()}, batch_size=[B, 5])
-        td.update({"is_init": is_init[:, s].unsqueeze(-1), "recurrent_state_h": hs[:, s], "recurrent_state_c": cs[:, s]})
+        td.update({"is_init": is_init[:, s].unsqueeze(-1), "recurrent_state_h": hs[:, s],
+                   "recurrent_state_c": cs[:, s]})
         with set_recurrent_mode(True):
             out = q(td.clone())
         torch.testing.assert_close(out["action_value"], ref[:, s], atol=1e-5, rtol=1e-5)
@@ -264,7 +264,8 @@ def test_exponential_schedule_and_checkpoint():
 
 def test_linear_schedule_reaches_floor():
     q = build_q_network(small_cfg(recurrent=False))
-    _, sched = build_exploration(q, ExplorationConfig(schedule="linear", eps_init=1.0, eps_end=0.1, annealing_frames=100))
+    cfg = ExplorationConfig(schedule="linear", eps_init=1.0, eps_end=0.1, annealing_frames=100)
+    _, sched = build_exploration(q, cfg)
     assert sched.step(frames=50) == pytest.approx(0.55)
     assert sched.step(frames=1000) == pytest.approx(0.1)
 

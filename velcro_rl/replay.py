@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import PrioritizedSliceSampler, SliceSampler
 
@@ -179,7 +179,9 @@ class SequenceReplay:
     def sample(self) -> TensorDictBase:
         """``[batch_size, slice_len]`` TensorDict of slices, each inside one episode."""
         if len(self.buffer) == 0:
-            raise RuntimeError("SequenceReplay.sample: no episode has been written yet (episodes are staged until done)")
+            raise RuntimeError(
+                "SequenceReplay.sample: no episode has been written yet (episodes are staged until done)"
+            )
         td = self.buffer.sample()
         return td.reshape(self.cfg.batch_size, self.cfg.slice_len)
 

@@ -206,7 +206,9 @@ class SequenceDQNLoss(LossModule):
         keys = self.tensor_keys
         reward = td.get(("next", keys.reward))
         valid = td.get(keys.valid, None)
-        valid = torch.ones(B, T, dtype=torch.bool, device=reward.device) if valid is None else valid.reshape(B, T).bool()
+        if valid is None:
+            valid = torch.ones(B, T, dtype=torch.bool, device=reward.device)
+        valid = valid.reshape(B, T).bool()
         terminated = td.get(("next", keys.terminated)).bool()
         macro = td.get(("next", keys.macro_steps), None)
         macro = torch.ones_like(reward, dtype=torch.long) if macro is None else macro
