@@ -35,13 +35,22 @@ def truncate_csv_scalars(csv_dir: str | os.PathLike, max_step: int) -> int:
         if "scalars" not in path.parts:
             continue
         kept, dropped = [], 0
-        for line in path.read_text().splitlines():
+        text = path.read_text()
+        lines = text.split("\n")
+        if lines and lines[-1] == "":
+            lines.pop()
+        elif lines:
+            lines.pop()  # not newline-terminated: torn by a killed write
+            dropped += 1
+        for line in lines:
             if not line.strip():
                 continue
             try:
-                step = int(float(line.split(",", 1)[0]))
+                first, second = line.split(",", 1)
+                step = int(float(first))
+                float(second)
             except ValueError:
-                dropped += 1  # a torn line from a killed write
+                dropped += 1  # a malformed (torn) line
                 continue
             if step > max_step:
                 dropped += 1

@@ -1,0 +1,159 @@
+"""Training iterations for every config value, and the train / evaluate command lines end to end.
+
+The fast tests run on the fake velcro environment (``tests/fake_velcro.py``) through the apps'
+``env_factory`` override; the same command lines run the real simulator without it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+import velcro_rl.config  # noqa: F401
+from velcro_rl.logging_utils import read_csv_scalars
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "conf")
+FAKE = "app_fakes:fake_load"
+TINY = [
+    f"env_factory={FAKE}",
+    "+env.task_kwargs.time_limit=8",  # episodes end inside a batch, so the replay can sample
+    "env.norm_steps=10",
+    "train.total_frames=20",
+    "train.frames_per_batch=10",
+    "train.learning_starts=10",
+    "train.updates_per_batch=1",
+    "train.progress=false",
+    "replay.batch_size=4",
+    "eval.every_frames=0",
+    "eval.episodes=1",
+    "checkpoint.every_frames=0",
+]
+# One run per row; together the rows cover every value of every group.
+COMBOS = [
+    ("multistep", 1, "full", "case1", "csv"),
+    ("multistep", 2, "no_force", "case2", "tensorboard"),
+    ("multistep", 4, "no_position", "case3", "wandb"),
+    ("multistep", 8, "full", "train", "none"),
+    ("singlestep", 8, "no_position", "case1", "csv"),
+    ("reactive", 8, "no_force", "train", "csv"),
+]
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
+    env["WANDB_MODE"] = "offline"
+    env["HYDRA_FULL_ERROR"] = "1"
+    return env
+
+
+@pytest.mark.parametrize("agent, tau, obs, env, logger", COMBOS)
+def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
+    from velcro_rl.train import train
+
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose(
+            "train",
+            overrides=[f"agent={agent}", f"tau={tau}", f"obs={obs}", f"env={env}", f"logger={logger}", *TINY],
+        )
+    summary = train(cfg, run_dir=tmp_path)
+    n = summary["counters"]
+    assert n["frames"] == 20 and n["batches"] == 2
+    assert n["updates"] >= 1, "no gradient step was taken"
+    assert summary["last_eval"]["episodes"] == 1
+    assert (tmp_path / "checkpoints" / "LATEST").is_file()
+    assert (tmp_path / "summary.json").is_file() and (tmp_path / "config.yaml").is_file()
+    if logger == "csv":
+        scalars = read_csv_scalars(tmp_path / "logs")
+        assert scalars["train/loss"] and scalars["train/loss"][-1][0] == 20
+        assert "eval/eta" in scalars and "time/decisions_per_second" in scalars
+    elif logger == "tensorboard":
+        assert list((tmp_path / "logs").rglob("events.out.tfevents*"))
+    elif logger == "wandb":
+        assert list((tmp_path / "wandb").glob("offline-run-*"))
+
+
+def _run(args, timeout=120, cwd=ROOT):
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, *args], cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout
+    )
+    elapsed = time.monotonic() - t0
+    assert proc.returncode == 0, f"{args}\nSTDOUT:\n{proc.stdout[-3000:]}\nSTDERR:\n{proc.stderr[-5000:]}"
+    return proc, elapsed
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("smoke")
+    proc, elapsed = _run(
+        [
+            "-m", "velcro_rl.train", "experiment=smoke", "logger=csv", f"env_factory={FAKE}",
+            "+env.task_kwargs.time_limit=30", f"hydra.run.dir={run_dir}",
+        ]
+    )
+    return run_dir, proc, elapsed
+
+
+def test_smoke_cli(smoke_run):
+    run_dir, proc, elapsed = smoke_run
+    assert elapsed < 60, f"smoke run took {elapsed:.1f}s"
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert last["frames"] == 200 and last["val_eta"] is not None
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["counters"]["frames"] == 200
+    assert summary["last_eval"]["episodes"] == 2
+    assert (run_dir / ".hydra" / "config.yaml").is_file()
+    scalars = read_csv_scalars(run_dir / "logs")
+    steps = [s for s, _ in scalars["train/epsilon"]]
+    assert steps == list(range(20, 201, 20))
+    assert [s for s, _ in scalars["eval/eta"]] == [200]
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert [e["frames"] for e in events if e["event"] == "checkpoint"] == [100, 200]
+
+
+def test_evaluate_cli_checkpoint(smoke_run, tmp_path):
+    from velcro_rl.evaluate import evaluate_checkpoint, test_geometries
+
+    run_dir, _, _ = smoke_run
+    out = tmp_path / "w2.json"
+    proc, _ = _run(["-m", "velcro_rl.evaluate", f"checkpoint={run_dir}", "case=1", "episodes=4", "workers=2",
+                    "progress=false", f"output={out}", f"hydra.run.dir={tmp_path}"])
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert last["episodes"] == 4 and last["output"] == str(out)
+    report = json.loads(out.read_text())
+    assert set(report["summary"]) >= {"eta", "t_f", "G", "peeled_hist"}
+    ep = report["episodes"][0]
+    assert set(ep) >= {"geometry", "success", "lost_hold", "finish_time", "episode_return", "peeled"}
+    assert ep["geometry"]["kind"] in ("flat", "cylinder", "cuboid")
+    assert [e["index"] for e in report["episodes"]] == [0, 1, 2, 3]
+    # greedy and deterministic: one in-process worker reproduces the two-worker CLI run exactly
+    serial, _ = evaluate_checkpoint(run_dir, test_geometries(1, 4), workers=1)
+    assert [r.to_dict() for r in serial] == report["episodes"], "results depend on the number of workers"
+
+
+def test_evaluate_cli_baseline(tmp_path):
+    baselines = pytest.importorskip("velcro_rl.baselines")
+    if not hasattr(baselines, "OpenLoop"):
+        pytest.skip("velcro_rl.baselines.OpenLoop not available yet")
+    out = tmp_path / "open_loop.json"
+    _run(["-m", "velcro_rl.evaluate", "agent=open_loop", "case=1", "episodes=3", f"env_factory={FAKE}",
+          "+env.task_kwargs.time_limit=30", f"output={out}", "progress=false", f"hydra.run.dir={tmp_path}"])
+    report = json.loads(out.read_text())
+    assert report["agent"] == "open_loop" and report["summary"]["episodes"] == 3
+
+
+def test_train_cli_rejects_bad_key(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "velcro_rl.train", "optim.lrr=1", f"hydra.run.dir={tmp_path}"],
+        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode != 0 and "optim.lrr" in proc.stderr
