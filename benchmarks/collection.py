@@ -83,17 +83,23 @@ def update_steps_per_s(args) -> float | None:
 
 
 def force_stats(dm_env, steps: int, rng: np.random.Generator) -> dict:
-    """Quantiles of the per-primitive peak fingertip force max_t max(|F1|, |F2|) under random actions."""
-    peaks = []
+    """Quantiles of the per-primitive peak force under random actions, for both force measures:
+    ``net`` = max_t |F1 + F2| (the stop rule's default) and ``finger`` = max_t max(|F1|, |F2|)."""
+    peaks = {"net": [], "finger": []}
     dm_env.reset()
     for a in rng.integers(0, dm_env.action_spec().num_values, size=steps):
         ts = dm_env.step(a)
         t = np.asarray(ts.observation["tactile"])
-        peaks.append(max(np.linalg.norm(t[:, 0:3], axis=1).max(), np.linalg.norm(t[:, 6:9], axis=1).max()))
+        peaks["net"].append(np.linalg.norm(t[:, 0:3] + t[:, 6:9], axis=1).max())
+        peaks["finger"].append(max(np.linalg.norm(t[:, 0:3], axis=1).max(), np.linalg.norm(t[:, 6:9], axis=1).max()))
         if ts.last():
             dm_env.reset()
-    q = np.quantile(peaks, [0.1, 0.25, 0.5, 0.75, 0.9])
-    return {f"force_q{int(p * 100)}": float(v) for p, v in zip([0.1, 0.25, 0.5, 0.75, 0.9], q)}
+    probs = [0.1, 0.25, 0.5, 0.75, 0.9]
+    out = {}
+    for measure, values in peaks.items():
+        for p, v in zip(probs, np.quantile(values, probs)):
+            out[f"{measure}_force_q{int(p * 100)}"] = float(v)
+    return out
 
 
 def main(argv=None) -> dict:

@@ -10,8 +10,9 @@ hooks sit along the strip. The peeled part of the strip is an inextensible-ish t
 gripper to the first attached hook: pulling away from that boundary raises the tension, which breaks the
 hook (reward 1 per hook) and moves the boundary on, adding slack. The tension acts back on the gripper, so
 hard pulls are slowed; the table (joint limit at z = 0) blocks downward moves. Tactile samples are the
-tension split between the two fingers (no grip squeeze) with small seeded noise, so the force feedback is
-strong while peeling and weak in slack -- enough to exercise both macro-action stop rules.
+tension split between the two fingers plus an opposite ``GRIP_FORCE`` squeeze on each pad (as real
+fingertip sensors read it), with small seeded noise: the net force is strong while peeling and weak in
+slack -- enough to exercise both macro-action stop rules.
 
 Episode ends: success (all hooks broken, discount 0), lost hold (gripper pushed within ``LOST_HOLD_Z`` of
 the table, discount 0), time limit (``time_limit`` actions, discount 1).
@@ -40,6 +41,7 @@ START_Z = 0.03
 LOST_HOLD_Z = 0.006
 STIFFNESS = 3000.0  # N/m, strip tension per metre of stretch
 BREAK_FORCE = 30.0  # N, mean hook strength
+GRIP_FORCE = 10.0  # N, squeeze of each pad on the tab (opposite on the two fingers, cancels in the sum)
 
 _XML = """
 <mujoco model="fake_velcro">
@@ -95,6 +97,7 @@ class FakeVelcroTask(base.Task):
     def initialize_episode(self, physics: FakeVelcroPhysics) -> None:
         yaw = self._fixed_yaw if self._fixed_yaw is not None else self.random.uniform(-np.pi, np.pi)
         self._u = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        self._lateral = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
         self._handle = np.array([*self.random.uniform(-0.05, 0.05, size=2), 0.0])
         self._hook_pos = self._handle + np.outer(HOOK_SPACING * np.arange(1, NUM_HOOKS + 1), self._u)
         self._strength = BREAK_FORCE * self.random.uniform(0.8, 1.2, size=NUM_HOOKS)
@@ -145,9 +148,10 @@ class FakeVelcroTask(base.Task):
             noise = self.random.normal(0.0, 0.05, size=S.TACTILE_CHANNELS)
             half = -0.5 * force  # the fingers feel the reaction
             torque = 0.01 * np.array([-half[1], half[0], 0.0])  # (0, 0, 1 cm) x half
-            self._tactile[i, 0:3] = half
+            squeeze = GRIP_FORCE * self._lateral
+            self._tactile[i, 0:3] = half + squeeze
             self._tactile[i, 3:6] = torque
-            self._tactile[i, 6:9] = half
+            self._tactile[i, 6:9] = half - squeeze
             self._tactile[i, 9:12] = -torque
             self._tactile[i] += noise
         physics.apply_force(np.zeros(3))

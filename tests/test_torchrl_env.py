@@ -91,9 +91,8 @@ def test_ablations_remove_keys(fake_velcro_factory):
 
 
 def weak_by_hand(rule: str, tactile: np.ndarray, moved: float) -> bool:
-    if rule == "force":
-        peak = max(np.linalg.norm(tactile[:, 0:3], axis=1).max(), np.linalg.norm(tactile[:, 6:9], axis=1).max())
-        return peak < FORCE_THRESHOLD
+    if rule == "force":  # net fingertip force: the grip squeeze cancels
+        return np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1).max() < FORCE_THRESHOLD
     return moved >= FRACTION * F.DELTA
 
 
@@ -155,7 +154,7 @@ def f32(x) -> torch.Tensor:
 def test_macro_matches_hand_stepping(rule, tau, fake_velcro_factory):
     seed, time_limit = 5, 25
     # mostly horizontal moves (few lost holds), so episodes also reach the time limit
-    actions = np.random.default_rng(1).choice(6, size=60, p=[0.22, 0.22, 0.22, 0.22, 0.06, 0.06]).tolist()
+    actions = np.random.default_rng(0).choice(6, size=60, p=[0.22, 0.22, 0.22, 0.22, 0.06, 0.06]).tolist()
     cfg = cfg_for(seed=seed, tau=tau, stop_rule=rule, normalize=False)
     env = make_env(cfg, dm_env_factory=fake_velcro_factory(time_limit=time_limit))
     got = torchrl_rollout(env, actions)
@@ -222,14 +221,30 @@ def test_displacement_rule_direction():
     free = TensorDict({S.POSITION: torch.tensor([0.0, 0.0, 0.08, 0, 0, 0], dtype=torch.float64)})
     held = TensorDict({S.POSITION: torch.tensor([0.0, 0.0, 0.05, 0, 0, 0], dtype=torch.float64)})
     assert t.is_weak(free) and not t.is_weak(held)
-    f = MacroActionTransform(tau=4, stop_rule="force", force_threshold=5.0)
+    net = MacroActionTransform(tau=4, stop_rule="force", force_threshold=5.0)
+    finger = MacroActionTransform(tau=4, stop_rule="force", force_threshold=5.0, force_measure="finger")
     tactile = torch.zeros(15, 12, dtype=torch.float64)
-    assert f.is_weak(TensorDict({S.TACTILE: tactile}))
+    assert net.is_weak(TensorDict({S.TACTILE: tactile})) and finger.is_weak(TensorDict({S.TACTILE: tactile}))
     tactile[7, 6:9] = torch.tensor([3.0, 4.0, 0.1])  # |F2| > 5 N on one sample of finger 2
-    assert not f.is_weak(TensorDict({S.TACTILE: tactile}))
+    assert not net.is_weak(TensorDict({S.TACTILE: tactile})) and not finger.is_weak(TensorDict({S.TACTILE: tactile}))
     tactile[7, 6:9] = 0.0
     tactile[3, 9:12] = 100.0  # torques are not forces
-    assert f.is_weak(TensorDict({S.TACTILE: tactile}))
+    assert net.is_weak(TensorDict({S.TACTILE: tactile}))
+    tactile[:, 1], tactile[:, 7] = 40.0, -40.0  # grip squeeze alone: no net load on the tab
+    assert net.is_weak(TensorDict({S.TACTILE: tactile})) and not finger.is_weak(TensorDict({S.TACTILE: tactile}))
+
+
+def test_finger_measure_never_repeats_with_grip(fake_velcro_factory):
+    """The trap behind force_measure="net": single-fingertip magnitudes include the squeeze, so a
+    threshold under the grip force never sees weak feedback and tau=8 silently becomes single-step."""
+    counts = {}
+    for measure in ("net", "finger"):
+        cfg = cfg_for(tau=8, normalize=False, force_measure=measure)
+        env = make_env(cfg, dm_env_factory=fake_velcro_factory(time_limit=30))
+        torch.manual_seed(0)
+        td = env.rollout(40, break_when_any_done=False)
+        counts[measure] = int((td["next", "macro_steps"] > 1).sum())
+    assert counts["finger"] == 0 and counts["net"] > 5
 
 
 def test_delta_read_from_task(fake_velcro_factory):

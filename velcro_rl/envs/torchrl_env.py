@@ -96,6 +96,8 @@ class EnvConfig:
         stop_rule: ``"force"`` (paper) or ``"displacement"`` (authors' code); both repeat while the
             feedback is weak, see :mod:`velcro_rl.envs.transforms`.
         force_threshold: N, see :data:`DEFAULT_FORCE_THRESHOLD`.
+        force_measure: ``"net"`` (|F1 + F2|, the tab's net load; default) or ``"finger"`` (max single
+            fingertip |F|, which includes the grip squeeze), see :mod:`velcro_rl.envs.transforms`.
         displacement_fraction: fraction of ``delta`` a free primitive moves (authors: 0.7).
         delta: primitive length (m); ``None`` reads ``task.delta`` of the dm_control env, else 0.06.
         obs: ``"full"``, ``"no_force"`` (no tactile) or ``"no_position"``.
@@ -110,6 +112,7 @@ class EnvConfig:
     tau: int = 8
     stop_rule: str = "force"
     force_threshold: float = DEFAULT_FORCE_THRESHOLD
+    force_measure: str = "net"
     displacement_fraction: float = 0.7
     delta: float | None = None
     obs: str = "full"
@@ -161,6 +164,7 @@ def _macro_transform(cfg: EnvConfig, dm_env: control.Environment) -> MacroAction
         tau=cfg.tau,
         stop_rule=cfg.stop_rule,
         force_threshold=cfg.force_threshold,
+        force_measure=cfg.force_measure,
         displacement_fraction=cfg.displacement_fraction,
         delta=cfg.delta if cfg.delta is not None else _task_delta(dm_env),
     )

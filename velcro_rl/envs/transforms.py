@@ -11,9 +11,16 @@ Stop rule, as read from the paper and the authors' code (REFERENCE.md section 5,
 feedback is "reasonable" it decides again. Both rules therefore **repeat while the feedback is weak** and
 stop on the first primitive that produced informative feedback:
 
-* ``"force"`` (paper): weak = the largest fingertip force magnitude over the primitive's tactile samples,
-  ``max_t max(|F1(t)|, |F2(t)|)`` with F1 = columns 0:3 and F2 = columns 6:9, is *below*
-  ``force_threshold``. A primitive that met resistance (force >= threshold) ends the macro-step.
+* ``"force"`` (paper): weak = the largest force magnitude over the primitive's tactile samples is *below*
+  ``force_threshold``; a primitive that met resistance (force >= threshold) ends the macro-step. With
+  F1 = columns 0:3 and F2 = columns 6:9 of a sample, the magnitude is (``force_measure``)
+
+  - ``"net"`` (default): ``max_t |F1(t) + F2(t)|``, the net load the tab puts on the gripper. The grip
+    squeeze (equal and opposite on the two pads) cancels, leaving the pull of the strip. This is what the
+    paper measured (its force magnitudes come from a wrist load sensor, section II) and it is the only
+    reading that can fall below a threshold while the fingers hold the tab: the simulator's pads each
+    feel the full grip force (40 N by default) at all times.
+  - ``"finger"``: ``max_t max(|F1(t)|, |F2(t)|)``, the larger single-fingertip magnitude (grip included).
 * ``"displacement"`` (authors' code): weak = the gripper moved freely, i.e. its xyz position changed by
   *at least* ``displacement_fraction * delta`` over the primitive (slack strip, nothing resisting the
   move). A primitive that was held back (moved less than 70 % of ``delta``, the strip resisted) ends the
@@ -39,6 +46,7 @@ __all__ = [
     "TACTILE_MASK",
     "MACRO_STEPS",
     "STOP_RULES",
+    "FORCE_MEASURES",
     "MacroActionTransform",
     "MaskedObservationNorm",
     "estimate_norm_stats",
@@ -49,6 +57,7 @@ TACTILE_MASK = "tactile_mask"
 MACRO_STEPS = "macro_steps"
 """int64 [1]: number of primitives k executed by the last decision (0 right after reset)."""
 STOP_RULES = ("force", "displacement")
+FORCE_MEASURES = ("net", "finger")
 
 _F1 = slice(0, 3)
 _F2 = slice(6, 9)
@@ -71,10 +80,12 @@ class MacroActionTransform(Transform):
     Args:
         tau: maximum number of primitives per decision; ``tau=1`` is the single-step agent.
         stop_rule: ``"force"`` or ``"displacement"`` (see the module docstring for the direction).
-        force_threshold: N; a primitive whose largest fingertip force magnitude is below it is "weak".
+        force_threshold: N; a primitive whose largest force magnitude is below it is "weak".
         displacement_fraction: a primitive that moved the gripper by at least this fraction of ``delta`` is
             "weak" (free motion).
         delta: nominal displacement of one primitive (m).
+        force_measure: ``"net"`` (sum of both fingertip forces) or ``"finger"`` (larger single fingertip
+            force), see the module docstring.
         tactile_key, position_key, mask_key, macro_steps_key: entry names.
     """
 
@@ -85,6 +96,7 @@ class MacroActionTransform(Transform):
         force_threshold: float = 5.0,
         displacement_fraction: float = 0.7,
         delta: float = 0.06,
+        force_measure: str = "net",
         *,
         tactile_key: str = S.TACTILE,
         position_key: str = S.POSITION,
@@ -95,6 +107,8 @@ class MacroActionTransform(Transform):
             raise ValueError(f"tau must be >= 1, got {tau}")
         if stop_rule not in STOP_RULES:
             raise ValueError(f"stop_rule must be one of {STOP_RULES}, got {stop_rule!r}")
+        if force_measure not in FORCE_MEASURES:
+            raise ValueError(f"force_measure must be one of {FORCE_MEASURES}, got {force_measure!r}")
         if force_threshold < 0 or not 0 < displacement_fraction or delta <= 0:
             raise ValueError("force_threshold >= 0, displacement_fraction > 0 and delta > 0 are required")
         super().__init__(in_keys=[], out_keys=[tactile_key, mask_key, macro_steps_key])
@@ -103,6 +117,7 @@ class MacroActionTransform(Transform):
         self.force_threshold = float(force_threshold)
         self.displacement_fraction = float(displacement_fraction)
         self.delta = float(delta)
+        self.force_measure = force_measure
         self.tactile_key = tactile_key
         self.position_key = position_key
         self.mask_key = mask_key
@@ -118,15 +133,17 @@ class MacroActionTransform(Transform):
         transform records at reset and after every primitive.
         """
         if self.stop_rule == "force":
-            tactile = primitive.get(self.tactile_key)
-            peak = torch.maximum(
-                torch.linalg.vector_norm(tactile[..., _F1], dim=-1),
-                torch.linalg.vector_norm(tactile[..., _F2], dim=-1),
-            ).max()
-            return bool(peak < self.force_threshold)
+            return bool(self.peak_force(primitive.get(self.tactile_key)) < self.force_threshold)
         position = primitive.get(self.position_key)[..., :3]
         moved = torch.linalg.vector_norm(position - self._last_position)
         return bool(moved >= self.displacement_fraction * self.delta)
+
+    def peak_force(self, tactile: torch.Tensor) -> torch.Tensor:
+        """Largest force magnitude (``force_measure``) over the samples of ``tactile`` ``[..., n, 12]``."""
+        f1, f2 = tactile[..., _F1], tactile[..., _F2]
+        if self.force_measure == "net":
+            return torch.linalg.vector_norm(f1 + f2, dim=-1).max()
+        return torch.maximum(torch.linalg.vector_norm(f1, dim=-1), torch.linalg.vector_norm(f2, dim=-1)).max()
 
     # ------------------------------------------------------------------ env hooks
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -205,7 +222,7 @@ class MacroActionTransform(Transform):
 
     def __repr__(self) -> str:
         rule = (
-            f"force_threshold={self.force_threshold}"
+            f"force_threshold={self.force_threshold}, force_measure={self.force_measure!r}"
             if self.stop_rule == "force"
             else f"displacement_fraction={self.displacement_fraction}, delta={self.delta}"
         )
