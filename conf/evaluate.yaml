@@ -11,6 +11,6 @@ hydra:
     dir: outputs/eval/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:
     dir: multirun/eval/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+    subdir: ${hydra.job.num}_case${case}
   job:
     chdir: false

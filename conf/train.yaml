@@ -22,9 +22,6 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+    subdir: ${hydra.job.num}_${agent.name}_${env.obs}_tau${env.tau}_${env.name}_s${seed}
   job:
     chdir: false
-    config:
-      override_dirname:
-        exclude_keys: [resume, run_dir, train.progress, logger]

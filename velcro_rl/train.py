@@ -24,6 +24,8 @@ import json
 import logging
 import math
 import os
+import signal
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -531,10 +533,24 @@ def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = ()) -> dict
     """Run one training job programmatically (no Hydra needed); returns its summary dict."""
     torch.set_num_threads(1)
     trainer = Trainer(cfg, run_dir=run_dir, loader=loader, overrides=overrides)
+    previous = _sigterm_as_interrupt()
     try:
         return trainer.run()
     finally:
         trainer.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM (cluster pre-emption, ``kill``) -> KeyboardInterrupt, so the loop checkpoints first."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def _task_overrides() -> list[str]:
