@@ -235,3 +235,26 @@ def test_truncate_csv_scalars(tmp_path):
     (d / "loss.csv").write_text("10,1.0\n20,2.0\n30,3.0\n4")  # a torn last line
     assert truncate_csv_scalars(tmp_path, 20) == 2
     assert read_csv_scalars(tmp_path) == {"train/loss": [(10, 1.0), (20, 2.0)]}
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_checkpoints_before_exit(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "velcro_rl.train", "logger=none", f"env_factory={FAKE}",
+         "+env.task_kwargs.time_limit=12", "env.norm_steps=10", "train.progress=false", "train.frames_per_batch=10",
+         "train.learning_starts=10", "train.updates_per_batch=1", "replay.batch_size=4", "eval.episodes=0",
+         "train.total_frames=1000000", "checkpoint.every_frames=20", f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    deadline = time.monotonic() + 90
+    while not any(e["event"] == "checkpoint" for e in _events(run_dir)):
+        assert proc.poll() is None, proc.stderr.read()[-4000:]
+        assert time.monotonic() < deadline, "no checkpoint in time"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 0, proc.stderr.read()[-4000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    state, _ = ck.load_checkpoint(run_dir)
+    assert state["counters"]["frames"] == summary["counters"]["frames"]
