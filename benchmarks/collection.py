@@ -121,6 +121,11 @@ def main(argv=None) -> dict:
     decisions = args.decisions or (500 if args.fake else 50)
 
     factory = fake_factory if args.fake else None
+    if factory is None:
+        import velcro_rl.envs as envs
+
+        if getattr(envs, "load", None) is None:
+            parser.error("velcro_rl.envs.load is not available yet: run with --fake")
     cfg = EnvConfig(name=args.name, seed=0, tau=1, stop_rule=args.stop_rule, norm_steps=min(steps, 50))
     norm_state = estimate_normalizer_state(cfg, factory)
 

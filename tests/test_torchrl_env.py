@@ -409,8 +409,15 @@ def _real_load():
 
 
 @pytest.mark.skipif(_real_load() is None, reason="velcro_rl.envs.load not available yet")
-def test_real_env_specs():
+def test_real_env_specs_and_macro_steps():
+    """The real simulator through the full pipeline: specs conform, macro-steps stay within tau."""
     cfg = EnvConfig(name="case1", seed=0, tau=2, normalize=False)
     env = make_env(cfg)
     check_env_specs(env, seed=None)
     assert env.observation_spec[S.TACTILE].shape[-1] == S.TACTILE_CHANNELS
+    torch.manual_seed(0)
+    td = env.rollout(3, break_when_any_done=True)
+    k = td["next", "macro_steps"].squeeze(-1)
+    n = env.observation_spec[S.TACTILE].shape[0] // cfg.tau
+    assert ((k >= 1) & (k <= cfg.tau)).all()
+    assert torch.equal(td["next", "tactile_mask"].sum(-1), k * n)
