@@ -81,6 +81,16 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
         assert list((tmp_path / "wandb").glob("offline-run-*"))
 
 
+def test_async_collection_iteration(tmp_path):
+    from velcro_rl.train import train
+
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose("train", overrides=["logger=none", "train.async_collection=true", *TINY])
+    summary = train(cfg, run_dir=tmp_path)
+    assert summary["counters"]["frames"] == 20 and summary["counters"]["updates"] >= 1
+    assert summary["last_eval"]["episodes"] == 1
+
+
 def _run(args, timeout=120, cwd=ROOT):
     t0 = time.monotonic()
     proc = subprocess.run(

@@ -80,6 +80,9 @@ class LoopConfig:
         init_random_frames: decisions collected with uniformly random actions first.
         learning_starts: no gradient step before the replay holds this many decisions.
         updates_per_batch: gradient steps after each collector batch.
+        async_collection: collect in a worker process while this one updates (2 cores: about
+            twice the throughput when updates and collection cost the same); the policy lags the
+            learner by one batch.
         progress: show a tqdm progress bar.
     """
 
@@ -90,6 +93,7 @@ class LoopConfig:
     init_random_frames: int = 0
     learning_starts: int = 500
     updates_per_batch: int = 8
+    async_collection: bool = False
     progress: bool = True
 
 

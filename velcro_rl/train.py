@@ -20,6 +20,7 @@ resumes, validations) and ``summary.json`` (final counters and last validation).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -190,13 +191,20 @@ class Trainer:
         # Each (re)start seeds its env differently so a resumed run sees new geometries.
         env_cfg = dataclasses.replace(self.env_cfg, seed=self.env_cfg.seed + 7919 * self.counters["restarts"])
         primer = self.qnet.make_primer()
-        self.env = make_env(
-            env_cfg,
-            policy_primers=[primer] if primer is not None else [],
-            norm_state=norm_state,
-            dm_env_factory=train_factory(self.loader, self.env_cfg.name, self.env_cfg.task_kwargs),
-        )
-        self.norm_state = normalizer_state(self.env)
+        primers = [primer] if primer is not None else []
+        factory = train_factory(self.loader, self.env_cfg.name, self.env_cfg.task_kwargs)
+        if c.train.async_collection:
+            # The env lives in the collector's worker process; the statistics are fixed here first.
+            from velcro_rl.envs.torchrl_env import estimate_normalizer_state
+
+            if env_cfg.normalize and norm_state is None:
+                norm_state = estimate_normalizer_state(env_cfg, factory)
+            self.norm_state = norm_state if env_cfg.normalize else None
+            self.env = None
+            self._env_fn = functools.partial(make_env, env_cfg, primers, self.norm_state, factory)
+        else:
+            self.env = make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
+            self.norm_state = normalizer_state(self.env)
         if rs is not None:
             ckpt_lib.restore_rng_state(rs["rng"])
 
@@ -233,15 +241,17 @@ class Trainer:
 
         t = self.cfg.train
         random_left = max(0, int(t.init_random_frames) - int(self.counters["frames"]))
-        return Collector(
-            self.env,
-            self.explore_policy,
+        common = dict(
             frames_per_batch=int(t.frames_per_batch),
             total_frames=-1,
             init_random_frames=random_left or None,
             exploration_type=ExplorationType.RANDOM,
-            device=self.device,
         )
+        if t.async_collection:
+            # One worker process collects the next batch while this process updates the network.
+            return Collector(self._env_fn, self.explore_policy, backend="process", num_collectors=1, sync=False,
+                             **common)
+        return Collector(self.env, self.explore_policy, device=self.device, **common)
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -442,7 +452,8 @@ class Trainer:
                     t_up = time.monotonic()
                     if len(self.replay) >= max(1, int(t.learning_starts)) and n["frames"] >= int(t.init_random_frames):
                         metrics.update(self._update())
-                        self.collector.update_policy_weights_()
+                    # weights and the exploration epsilon (a buffer) to the collector's policy
+                    self.collector.update_policy_weights_()
                     t_update = time.monotonic() - t_up
                     n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
                     rate = (n["frames"] - start_frames) / max(1e-9, time.monotonic() - t_start)
@@ -507,7 +518,7 @@ class Trainer:
         """Release the collector, env and logger."""
         for closer in (
             lambda: self.collector.shutdown(),
-            lambda: self.env.close() if not self.env.is_closed else None,
+            lambda: self.env.close() if self.env is not None and not self.env.is_closed else None,
             lambda: self.logger.close(),
         ):
             try:
