@@ -1,0 +1,335 @@
+"""``VelcroPhysics``: the MuJoCo scene plus the strip integrator, behind named accessors."""
+
+from __future__ import annotations
+
+import numpy as np
+import mujoco
+from dm_control.mujoco import engine
+
+from velcro_rl.envs import model as model_lib
+from velcro_rl.envs.geometry import Geometry
+from velcro_rl.envs.strip import Strip, _cross
+
+_BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+class VelcroPhysics(engine.Physics):
+    """MuJoCo physics of the velcro scene with the strip's own implicit integrator (``strip.py``).
+
+    Create with :meth:`create`. One instance serves every geometry: :meth:`set_geometry` moves the
+    strip, the surface, the handle and the gripper in place (no recompilation).
+
+    Stepping: :meth:`begin_move` plans a quintic move of the gripper; each call of :meth:`step`
+    then advances MuJoCo by ``nstep`` steps along that plan. Every ``substeps`` MuJoCo steps the
+    strip is solved once, hooks past their break length break, and a tactile sample is recorded.
+    """
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, geometry: Geometry = Geometry(), params: model_lib.ModelParams = model_lib.ModelParams(),
+               substeps: int = 7, strip_interval: int = 3) -> "VelcroPhysics":
+        """Builds the scene for ``geometry``.
+
+        Args:
+          geometry: the initial geometry (:meth:`set_geometry` changes it later).
+          params: physical parameters.
+          substeps: MuJoCo steps per tactile sample.
+          strip_interval: MuJoCo steps per strip step (the handle coupling is linearised between).
+        """
+        root = model_lib.build_model(geometry, params)
+        physics = cls.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+        physics._configure(params, substeps, strip_interval)
+        physics.set_geometry(geometry)
+        return physics
+
+    def _configure(self, params: model_lib.ModelParams, substeps: int, strip_interval: int) -> None:
+        for name, value in (("substeps", substeps), ("strip_interval", strip_interval)):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self.params = params
+        self._raw_model, self._raw_data = self.model.ptr, self.data.ptr  # skip dm_control's wrappers in hot loops
+        self.substeps = substeps
+        self.strip_interval = strip_interval
+        m = self.model.ptr
+        names = self.named.model
+        self._servo_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"servo_{a}") for a in "xyz"])
+        self._grip_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"grip_{s}")
+                                   for s in ("left", "right")])
+        self._slide_qpos = np.array([m.jnt_qposadr[m.joint(f"gripper_slide_{a}").id] for a in "xyz"])
+        self._hinge_qpos = np.array([m.jnt_qposadr[m.joint(f"gripper_hinge_{a}").id] for a in "xyz"])
+        self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f"finger_{s}").id] for s in ("left", "right")])
+        self._handle_body = m.body("handle").id
+        self._handle_qpos = m.jnt_qposadr[m.joint("handle_free").id]
+        self._handle_dof = m.jnt_dofadr[m.joint("handle_free").id]
+        self._handle_sites = np.array([m.site(f"handle_site_{j}").id for j in range(params.rows)])
+        self._gripper_body = m.body("gripper").id
+        self._palm_body = m.body("palm").id
+        self._grasp_site = m.site("grasp_site").id
+        self._pads = np.array([m.geom(f"pad_{s}").id for s in ("left", "right")])
+        self._fingertips = np.array([m.site(f"fingertip_{s}").id for s in ("left", "right")])
+        self._table_geoms = {"box": m.geom("table_box").id, "cylinder": m.geom("table_cylinder").id}
+        del names
+        self.strip: Strip | None = None
+        self._trajectory = np.zeros((0, 3))
+        self._step_in_move = 0
+        self.tactile_samples: list[np.ndarray] = []
+        self.diverged = False
+
+    # ------------------------------------------------------------------ geometry and reset
+    def set_geometry(self, geometry: Geometry) -> None:
+        """Moves the scene to ``geometry`` in place and resets the state (all hooks attached)."""
+        p = self.params
+        m = self.model.ptr
+        self.geometry = geometry
+        anchors, normals, surface = model_lib.strip_layout(geometry, p)
+        s, _ = p.node_grid()
+        _, tangents, _ = geometry.surface_frame(s[:, None], np.zeros((1, p.rows)))
+        self._column_tangents = tangents[:, 0]
+        for geom_type, geom_id in self._table_geoms.items():
+            pose = model_lib.surface_geom_pose(geometry, p, geom_type)
+            active = pose is not None
+            if active:
+                pos, quat, half = pose
+                m.geom_pos[geom_id], m.geom_quat[geom_id] = pos, quat
+                size = np.array(half if geom_type == "box" else (half[0], half[1], 0.0))
+                m.geom_size[geom_id] = size
+                extent = size if geom_type == "box" else np.array([size[0], size[0], size[1]])
+                m.geom_aabb[geom_id] = np.concatenate([np.zeros(3), extent])
+                m.geom_rbound[geom_id] = float(np.linalg.norm(extent))
+            m.geom_contype[geom_id] = model_lib._TABLE_BIT if active else 0
+            m.geom_conaffinity[geom_id] = model_lib._GRIP_BIT if active else 0
+            m.geom_rgba[geom_id, 3] = 1.0 if active else 0.0
+        handle_pos, handle_quat = model_lib.handle_frame(geometry, p)
+        m.qpos0[self._handle_qpos:self._handle_qpos + 3] = handle_pos
+        m.qpos0[self._handle_qpos + 3:self._handle_qpos + 7] = handle_quat
+        handle_rot = model_lib._quat_to_mat(handle_quat)
+        attachment = model_lib.handle_attachment_points(geometry, p)
+        m.site_pos[self._handle_sites] = (attachment - handle_pos) @ handle_rot
+        grasp_pos, palm_quat = model_lib.grasp_point(geometry, p)
+        m.body_pos[self._gripper_body] = grasp_pos
+        m.body_quat[self._palm_body] = palm_quat
+        if self.strip is None:
+            self.strip = Strip(anchors, normals, surface, attachment, p.strip_params())
+        else:
+            self.strip.set_rest(anchors, normals, surface, attachment)
+        self.reset_state()
+
+    def reset_state(self) -> None:
+        """MuJoCo state to its reference pose, all hooks attached, no move planned."""
+        mujoco.mj_resetData(self.model.ptr, self.data.ptr)
+        self.strip.reset()
+        self.data.ctrl[self._servo_ids] = self.data.qpos[self._slide_qpos]
+        self._trajectory = np.zeros((0, 3))
+        self._step_in_move = 0
+        self.tactile_samples = []
+        self.diverged = False
+        self._hooks_broken_total = 0
+        self.__dict__.pop("_coupling_origin", None)
+        mujoco.mj_forward(self.model.ptr, self.data.ptr)
+        self._refresh_strip(self.timestep() * self.strip_interval)
+
+    def grasp(self, ramp_time: float = 0.1, settle_time: float = 0.1) -> None:
+        """Closes the fingers on the tab: ramps the grip force up, then lets the squeeze settle."""
+        dt = self.timestep()
+        ramp_steps = max(1, int(round(ramp_time / dt)))
+        total = ramp_steps + int(round(settle_time / dt))
+        for k in range(total):
+            force = self.params.grip_force * min(1.0, (k + 1) / ramp_steps)
+            self.data.ctrl[self._grip_ids] = force
+            self._mujoco_step()
+            if (k + 1) % self.strip_interval == 0:
+                self._refresh_strip(dt * self.strip_interval)
+        self.tactile_samples = []
+
+    # ------------------------------------------------------------------ stepping
+    def begin_move(self, displacement: np.ndarray, nsteps: int) -> None:
+        """Plans a quintic move of the gripper by ``displacement`` (m, world) over ``nsteps`` steps,
+        starting from the gripper's current position."""
+        start = self.data.qpos[self._slide_qpos].copy()
+        tau = np.arange(1, nsteps + 1) / nsteps
+        shape = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+        self._trajectory = start + shape[:, None] * np.asarray(displacement, float)[None, :]
+        self._step_in_move = 0
+        self.tactile_samples = []
+        self._hooks_broken_total = 0
+
+    def step(self, nstep: int = 1) -> None:
+        """Advances ``nstep`` MuJoCo steps along the planned move (the strip every ``substeps``).
+
+        Never raises on divergence: it sets :attr:`diverged` and stops, so the task can end the
+        episode with a flag.
+        """
+        for _ in range(nstep):
+            if self.diverged:
+                return
+            k = min(self._step_in_move, len(self._trajectory) - 1)
+            if k >= 0:
+                self._raw_data.ctrl[self._servo_ids] = self._trajectory[k]
+            self._mujoco_step()
+            self._step_in_move += 1
+            if self._step_in_move % self.strip_interval == 0:
+                self._refresh_strip(self.timestep() * self.strip_interval)
+            if self._step_in_move % self.substeps == 0:
+                self.tactile_samples.append(self.fingertip_wrenches().ravel())
+
+    def _handle_motion(self) -> np.ndarray:
+        """[6] rigid motion of the handle since the last strip step: translation, rotation vector."""
+        q = self._handle_qpos
+        qpos = self._raw_data.qpos
+        motion = np.empty(6)
+        motion[:3] = qpos[q:q + 3] - self._coupling_origin
+        rotation = np.empty(3)
+        mujoco.mju_subQuat(rotation, qpos[q + 3:q + 7], self._coupling_quat)
+        mujoco.mju_rotVecQuat(motion[3:], rotation, self._coupling_quat)
+        return motion
+
+    def _mujoco_step(self) -> None:
+        d = self._raw_data
+        d.xfrc_applied[self._handle_body] = self._coupling_wrench - self._coupling_stiffness @ self._handle_motion()
+        mujoco.mj_step(self._raw_model, d)
+        if d.warning[_BAD_QACC].number:
+            self.diverged = True
+
+    def _refresh_strip(self, dt: float) -> None:
+        """One strip step with the handle where it is now, hook breaks, coupling and drawing."""
+        d = self._raw_data
+        q = self._handle_qpos
+        mujoco.mj_kinematics(self._raw_model, d)
+        centre = d.qpos[q:q + 3].copy()
+        if hasattr(self, "_coupling_origin"):
+            self.strip.predict(self._handle_motion())
+        broken = self.strip.break_hooks()
+        self._hooks_broken_total += len(broken)
+        self.strip.step(d.site_xpos[self._handle_sites], centre, dt)
+        if not (self.strip.finite and np.isfinite(d.qpos).all()) or np.abs(self.strip.positions).max() > 100.0:
+            self.diverged = True
+            self.strip.positions = np.nan_to_num(self.strip.positions, nan=0.0, posinf=0.0, neginf=0.0)
+            self._coupling_stiffness = np.zeros((6, 6))
+            self._coupling_wrench = np.zeros(6)
+        else:
+            self._coupling_stiffness = self.strip.handle_stiffness
+            self._coupling_wrench = self.strip.handle_wrench
+        self._set_coupling_damping()
+        self._coupling_origin = centre
+        self._coupling_quat = d.qpos[q + 3:q + 7].copy()
+
+    def _set_coupling_damping(self) -> None:
+        """Implicit part of the strip-handle coupling.
+
+        Between strip steps the handle feels ``wrench - K @ motion`` explicitly. On its own that is
+        unstable once ``K`` is stiff (many hooks loaded in shear) against the handle's mass at
+        MuJoCo's timestep. Backward Euler on that spring adds a damping ``dt * K`` on the handle's
+        velocity; MuJoCo integrates dof damping implicitly, so we set the handle's dof damping to a
+        diagonal bound of ``dt * K`` (Gershgorin row sums, in the free joint's coordinates: world
+        translation, body-frame rotation), which keeps the coupling stable at any stiffness.
+        """
+        q = self._handle_qpos
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, self._raw_data.qpos[q + 3:q + 7])
+        transform = np.eye(6)
+        transform[3:, 3:] = rot.reshape(3, 3)
+        stiffness = transform.T @ self._coupling_stiffness @ transform
+        damping = self.timestep() * np.abs(stiffness).sum(1)
+        self._raw_model.dof_damping[self._handle_dof:self._handle_dof + 6] = damping
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, *args, scene_callback=None, **kwargs):
+        """Renders like :meth:`dm_control.mujoco.Physics.render`, with the strip drawn in: attached
+        nodes blue, peeled nodes orange."""
+
+        def draw(physics, scene):
+            physics._draw_strip(scene)
+            if scene_callback is not None:
+                scene_callback(physics, scene)
+
+        return super().render(*args, scene_callback=draw, **kwargs)
+
+    def _draw_strip(self, scene: mujoco.MjvScene) -> None:
+        p = self.params
+        half = np.array([0.45 * p.spacing, 0.45 * p.spacing, 0.0015])
+        colours = {True: np.array([0.15, 0.35, 0.8, 1.0], np.float32), False: np.array([0.95, 0.55, 0.1, 1.0], np.float32)}
+        normals = self.strip.normals
+        for i, (position, attached) in enumerate(zip(self.strip.positions, self.strip.attached)):
+            if scene.ngeom >= scene.maxgeom:
+                return
+            z = normals[i]
+            x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+            x /= np.linalg.norm(x)
+            mat = np.stack([x, np.cross(z, x), z], 1)
+            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_BOX, half, position,
+                                mat.reshape(-1), colours[bool(attached)])
+            scene.ngeom += 1
+
+    # ------------------------------------------------------------------ accessors
+    def hooks_attached(self) -> np.ndarray:
+        """[num_hooks] bool: which hooks still hold (node order: column-major, ``column * rows + row``)."""
+        return self.strip.attached.copy()
+
+    def hooks_broken_in_move(self) -> int:
+        """Hooks broken since the last :meth:`begin_move`."""
+        return self._hooks_broken_total
+
+    def peeled_fraction(self) -> float:
+        return 1.0 - float(self.strip.attached.mean())
+
+    def gripper_position(self) -> np.ndarray:
+        """[3] world position of the gripper's grasp point."""
+        return self.data.site_xpos[self._grasp_site].copy()
+
+    def gripper_pose(self) -> np.ndarray:
+        """[6] gripper position (m) and orientation deviation (its three hinge angles, rad)."""
+        return np.concatenate([self.gripper_position(), self.data.qpos[self._hinge_qpos]])
+
+    def fingertip_wrenches(self) -> np.ndarray:
+        """[2, 6] force (N) and torque about the fingertip (N m) that contacts exert on each pad
+        (left, right), world frame."""
+        d = self._raw_data
+        out = np.zeros((2, 6))
+        ncon = d.ncon
+        if ncon == 0:
+            return out
+        contact = d.contact
+        geoms = contact.geom[:ncon]
+        address = contact.efc_address[:ncon]
+        # +1 where the pad is geom2 (MuJoCo's contact force acts on geom2), -1 where it is geom1.
+        side_of = np.full(self.model.ngeom, -1)
+        side_of[self._pads] = (0, 1)
+        side2, side1 = side_of[geoms[:, 1]], side_of[geoms[:, 0]]
+        rows = np.flatnonzero(((side1 >= 0) | (side2 >= 0)) & (address >= 0))
+        if rows.size == 0:
+            return out
+        sign = np.where(side2[rows] >= 0, 1.0, -1.0)
+        side = np.where(side2[rows] >= 0, side2[rows], side1[rows])
+        # Elliptic cones: the first three rows are the normal and the two tangential forces.
+        local = d.efc_force[address[rows, None] + np.arange(3)]
+        forces = sign[:, None] * np.einsum("ci,cij->cj", local, contact.frame[rows].reshape(-1, 3, 3))
+        torques = _cross(contact.pos[rows] - d.site_xpos[self._fingertips[side]], forces)
+        for k in (0, 1):
+            mine = side == k
+            out[k, :3] = forces[mine].sum(0)
+            out[k, 3:] = torques[mine].sum(0)
+        return out
+
+    def finger_travel(self) -> np.ndarray:
+        """[2] how far each finger has closed beyond touching the tab (m)."""
+        return self.data.qpos[self._finger_qpos].copy()
+
+    def holding(self) -> bool:
+        """False once the tab has left the fingers (they closed past it or it is far from the palm)."""
+        closed = self.finger_travel().sum() > self.params.tab_half_size[1]
+        tab_offset = np.linalg.norm(self.data.xpos[self._handle_body] - self.data.site_xpos[self._grasp_site])
+        return not closed and tab_offset < 0.06
+
+    def peeling_boundary(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True peeling boundary: centre point, outward surface normal, and the unit surface tangent
+        pointing toward the part still attached. Defined on the first column with a hook attached;
+        once all hooks are broken, the last column's values."""
+        p = self.params
+        attached = self.strip.attached.reshape(p.columns, p.rows)
+        columns = np.flatnonzero(attached.any(1))
+        column = int(columns[0]) if columns.size else p.columns - 1
+        rows = attached[column] if columns.size else np.ones(p.rows, bool)
+        anchors = self.strip.anchors.reshape(p.columns, p.rows, 3)[column, rows]
+        normals = self.strip.normals.reshape(p.columns, p.rows, 3)[column, rows]
+        normal = normals.mean(0)
+        return anchors.mean(0), normal / np.linalg.norm(normal), self._column_tangents[column].copy()
