@@ -24,9 +24,10 @@ from dm_control import mjcf
 
 from velcro_rl.envs.geometry import Geometry
 
-# Collision bitmasks: the pads touch the tab and the table; the handle's foot touches the table.
-_GRIP_BIT = 1
+# Collision bitmasks: pads touch the tab (and each other); only the handle's foot touches the table.
+_FOOT_BIT = 1
 _TABLE_BIT = 2
+_GRIP_BIT = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,9 +64,12 @@ class ModelParams:
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     grip_force: float = 60.0
     pad_friction: float = 1.2
+    noslip_iterations: int = 3
     timestep: float = 0.5 / 105
 
     def __post_init__(self):
+        if not isinstance(self.noslip_iterations, int) or self.noslip_iterations < 0:
+            raise ValueError(f"ModelParams.noslip_iterations must be an integer >= 0, got {self.noslip_iterations!r}")
         for name in ("columns", "rows"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
                 raise ValueError(f"ModelParams.{name} must be an integer >= 2, got {getattr(self, name)!r}")
@@ -140,6 +144,9 @@ def build_model(geometry: Geometry = Geometry(), params: ModelParams = ModelPara
     root.option.solver = "Newton"
     root.option.iterations = 20
     root.option.ls_iterations = 10
+    # Soft contacts let a loaded grasp creep (4 cm over 15 s at 45 N measured without it); the
+    # no-slip pass removes that, so the hold is lost only when friction really gives way.
+    root.option.noslip_iterations = params.noslip_iterations
     root.option.jacobian = "sparse"
     root.size.memory = "64M"
     root.visual.headlight.ambient = (0.4, 0.4, 0.4)
@@ -155,8 +162,9 @@ def build_model(geometry: Geometry = Geometry(), params: ModelParams = ModelPara
         pose = surface_geom_pose(geometry, params, geom_type)
         active = pose is not None
         pos, quat, size = pose if active else ((0, 0, -10), (1, 0, 0, 0), (0.1, 0.1, 0.1))
+        # Both surfaces are compiled as colliding; VelcroPhysics.set_geometry switches off the unused one.
         root.worldbody.add("geom", name=name, type=geom_type, pos=pos, quat=quat, size=size[: 3 if geom_type == "box" else 2],
-                           contype=_TABLE_BIT if active else 0, conaffinity=_GRIP_BIT if active else 0,
+                           contype=_TABLE_BIT, conaffinity=_FOOT_BIT,
                            friction=(0.5, 0.005, 0.0001), material="table", rgba=(1, 1, 1, 1 if active else 0))
 
     _add_handle(root, geometry, params)
@@ -220,13 +228,28 @@ def _add_handle(root: mjcf.RootElement, geometry: Geometry, params: ModelParams)
                contype=_GRIP_BIT, conaffinity=_GRIP_BIT, friction=(params.pad_friction, 0.01, 0.0001),
                condim=4, solimp=params.contact_solimp, solref=params.contact_solref,
                rgba=(0.9, 0.6, 0.1, 1))
-    handle.add("geom", name="handle_foot", type="sphere", size=(0.004,), pos=(0, 0, 0.0), mass=0,
-               contype=_GRIP_BIT, conaffinity=_TABLE_BIT, rgba=(0.9, 0.6, 0.1, 1))
+    # A flange under the tab stops the pads from sliding off its bottom when the gripper pushes down.
+    handle.add("geom", name="flange", type="box", size=(tx + 0.005, ty + 0.012, 0.002), pos=(0, 0, 0.002),
+               mass=0, contype=_GRIP_BIT, conaffinity=_GRIP_BIT, rgba=(0.9, 0.6, 0.1, 1))
+    # The foot is a disc lying on the surface (whatever the tilt), so the handle stands on it.
+    foot_pos, foot_quat = handle_foot_pose(geometry, params)
+    handle.add("geom", name="handle_foot", type="cylinder", size=(0.015, 0.001), pos=foot_pos, quat=foot_quat,
+               mass=0, contype=_FOOT_BIT, conaffinity=_TABLE_BIT, rgba=(0.9, 0.6, 0.1, 1))
     handle.add("geom", name="handle_plate", type="box", size=(0.008, params.spacing * params.rows / 2, 0.002),
                contype=0, conaffinity=0, mass=0, rgba=(0.9, 0.6, 0.1, 1), group=1)
     rot = _quat_to_mat(quat)
     for j, point in enumerate(handle_attachment_points(geometry, params)):
         handle.add("site", name=f"handle_site_{j}", pos=rot.T @ (point - position), size=(0.002,))
+
+
+def handle_foot_pose(geometry: Geometry, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of the handle's foot disc in the handle frame: parallel to the surface, just above it."""
+    _, handle_quat = handle_frame(geometry, params)
+    _, tangent, normal = geometry.surface_frame(np.zeros(1), np.zeros(1))
+    rot = _quat_to_mat(handle_quat)
+    local_normal = rot.T @ normal[0]
+    local_tangent = rot.T @ tangent[0]
+    return -(params.node_height - 0.0015) * local_normal, frame_quat(local_tangent, local_normal)
 
 
 def grasp_point(geometry: Geometry, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
@@ -257,7 +280,7 @@ def _add_gripper(root: mjcf.RootElement, geometry: Geometry, params: ModelParams
         finger.add("joint", name=f"finger_{side}", type="slide", axis=(0, -sign, 0), limited=True,
                    range=(-0.02, params.tab_half_size[1] + 0.001), damping=params.finger_damping)
         finger.add("geom", name=f"pad_{side}", type="box", size=pad, contype=_GRIP_BIT, condim=4,
-                   conaffinity=_GRIP_BIT | _TABLE_BIT, friction=(params.pad_friction, 0.01, 0.0001),
+                   conaffinity=_GRIP_BIT, friction=(params.pad_friction, 0.01, 0.0001),
                    solimp=params.contact_solimp, solref=params.contact_solref, mass=0, rgba=(0.2, 0.2, 0.2, 1))
         finger.add("site", name=f"fingertip_{side}", pos=(0, 0, 0), size=(0.003,))
         finger.add("geom", name=f"finger_{side}_link", type="box", size=(0.004, 0.004, 0.02),

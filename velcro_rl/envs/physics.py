@@ -10,7 +10,9 @@ from velcro_rl.envs import model as model_lib
 from velcro_rl.envs.geometry import Geometry
 from velcro_rl.envs.strip import Strip, _cross
 
-_BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+# MuJoCo's warnings for a blown-up state (it resets the state itself when they fire).
+_BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                    mujoco.mjtWarning.mjWARN_BADQACC))
 
 
 class VelcroPhysics(engine.Physics):
@@ -48,10 +50,18 @@ class VelcroPhysics(engine.Physics):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.params = params
         self._raw_model, self._raw_data = self.model.ptr, self.data.ptr  # skip dm_control's wrappers in hot loops
+        # set_geometry moves bodies and geoms after compilation, so undo the compiler's shortcuts
+        # that assume the compiled poses: "simple" bodies, frames flagged as coinciding with their
+        # parent's, and the static bounding-volume tree of the world body (midphase off).
+        m = self._raw_model
+        m.body_simple[:] = 0
+        m.dof_simplenum[:] = 0
+        m.body_sameframe[:] = 0
+        m.geom_sameframe[:] = 0
+        m.site_sameframe[:] = 0
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
         self.substeps = substeps
         self.strip_interval = strip_interval
-        m = self.model.ptr
-        names = self.named.model
         self._servo_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"servo_{a}") for a in "xyz"])
         self._grip_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"grip_{s}")
                                    for s in ("left", "right")])
@@ -68,12 +78,12 @@ class VelcroPhysics(engine.Physics):
         self._pads = np.array([m.geom(f"pad_{s}").id for s in ("left", "right")])
         self._fingertips = np.array([m.site(f"fingertip_{s}").id for s in ("left", "right")])
         self._table_geoms = {"box": m.geom("table_box").id, "cylinder": m.geom("table_cylinder").id}
-        del names
         self.strip: Strip | None = None
         self._trajectory = np.zeros((0, 3))
         self._step_in_move = 0
         self.tactile_samples: list[np.ndarray] = []
         self.diverged = False
+        self._hold_lost = False
 
     # ------------------------------------------------------------------ geometry and reset
     def set_geometry(self, geometry: Geometry) -> None:
@@ -97,7 +107,7 @@ class VelcroPhysics(engine.Physics):
                 m.geom_aabb[geom_id] = np.concatenate([np.zeros(3), extent])
                 m.geom_rbound[geom_id] = float(np.linalg.norm(extent))
             m.geom_contype[geom_id] = model_lib._TABLE_BIT if active else 0
-            m.geom_conaffinity[geom_id] = model_lib._GRIP_BIT if active else 0
+            m.geom_conaffinity[geom_id] = model_lib._FOOT_BIT if active else 0
             m.geom_rgba[geom_id, 3] = 1.0 if active else 0.0
         handle_pos, handle_quat = model_lib.handle_frame(geometry, p)
         m.qpos0[self._handle_qpos:self._handle_qpos + 3] = handle_pos
@@ -108,6 +118,11 @@ class VelcroPhysics(engine.Physics):
         grasp_pos, palm_quat = model_lib.grasp_point(geometry, p)
         m.body_pos[self._gripper_body] = grasp_pos
         m.body_quat[self._palm_body] = palm_quat
+        m.body_pos[self._handle_body] = handle_pos
+        m.body_quat[self._handle_body] = handle_quat
+        foot = m.geom("handle_foot").id
+        m.geom_pos[foot], m.geom_quat[foot] = model_lib.handle_foot_pose(geometry, p)
+        mujoco.mj_setConst(m, self._raw_data)  # inertia-dependent constants for the new poses
         if self.strip is None:
             self.strip = Strip(anchors, normals, surface, attachment, p.strip_params())
         else:
@@ -123,6 +138,7 @@ class VelcroPhysics(engine.Physics):
         self._step_in_move = 0
         self.tactile_samples = []
         self.diverged = False
+        self._hold_lost = False
         self._hooks_broken_total = 0
         self.__dict__.pop("_coupling_origin", None)
         mujoco.mj_forward(self.model.ptr, self.data.ptr)
@@ -157,10 +173,10 @@ class VelcroPhysics(engine.Physics):
         """Advances ``nstep`` MuJoCo steps along the planned move (the strip every ``substeps``).
 
         Never raises on divergence: it sets :attr:`diverged` and stops, so the task can end the
-        episode with a flag.
+        episode with a flag. It also stops once the tab has left the fingers.
         """
         for _ in range(nstep):
-            if self.diverged:
+            if self.diverged or self._hold_lost:
                 return
             k = min(self._step_in_move, len(self._trajectory) - 1)
             if k >= 0:
@@ -171,6 +187,7 @@ class VelcroPhysics(engine.Physics):
                 self._refresh_strip(self.timestep() * self.strip_interval)
             if self._step_in_move % self.substeps == 0:
                 self.tactile_samples.append(self.fingertip_wrenches().ravel())
+                self._hold_lost = not self.holding()
 
     def _handle_motion(self) -> np.ndarray:
         """[6] rigid motion of the handle since the last strip step: translation, rotation vector."""
@@ -187,7 +204,8 @@ class VelcroPhysics(engine.Physics):
         d = self._raw_data
         d.xfrc_applied[self._handle_body] = self._coupling_wrench - self._coupling_stiffness @ self._handle_motion()
         mujoco.mj_step(self._raw_model, d)
-        if d.warning[_BAD_QACC].number:
+        warnings = d.warning
+        if warnings[_BAD_STATE[0]].number or warnings[_BAD_STATE[1]].number or warnings[_BAD_STATE[2]].number:
             self.diverged = True
 
     def _refresh_strip(self, dt: float) -> None:
@@ -316,7 +334,8 @@ class VelcroPhysics(engine.Physics):
 
     def holding(self) -> bool:
         """False once the tab has left the fingers (they closed past it or it is far from the palm)."""
-        closed = self.finger_travel().sum() > self.params.tab_half_size[1]
+        # Holding, the pads press into the 6 mm tab by at most ~2 mm each; without it they meet.
+        closed = self.finger_travel().sum() > 1.6 * self.params.tab_half_size[1]
         tab_offset = np.linalg.norm(self.data.xpos[self._handle_body] - self.data.site_xpos[self._grasp_site])
         return not closed and tab_offset < 0.06
 

@@ -106,7 +106,8 @@ class EnvConfig:
         force_measure: ``"net"`` (|F1 + F2|, the tab's net load; default) or ``"finger"`` (max single
             fingertip |F|, which includes the grip squeeze), see :mod:`velcro_rl.envs.transforms`.
         displacement_fraction: fraction of ``delta`` a free primitive moves (authors: 0.7).
-        delta: primitive length (m); ``None`` reads ``task.delta`` of the dm_control env, else 0.06.
+        delta: primitive length (m); ``None`` reads ``task.params.delta`` (or ``task.delta``) of the
+            dm_control env, else :data:`DEFAULT_DELTA`.
         obs: ``"full"``, ``"no_force"`` (no tactile) or ``"no_position"``.
         normalize: normalise ``tactile``/``position`` with frozen statistics.
         norm_steps: decisions of the random-policy rollout that estimates the statistics.
@@ -158,10 +159,11 @@ def make_dm_env(cfg: EnvConfig, seed: int | None) -> control.Environment:
 
 
 def _task_delta(dm_env: control.Environment) -> float:
+    """Primitive length of the dm_control task: ``task.params.delta`` (the simulator), ``task.delta``."""
     task = getattr(dm_env, "task", None)
-    for attr in ("delta", "action_delta"):
-        value = getattr(task, attr, None)
-        if isinstance(value, (int, float)) and value > 0:
+    for owner, attr in ((getattr(task, "params", None), "delta"), (task, "delta"), (task, "action_delta")):
+        value = getattr(owner, attr, None)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
             return float(value)
     return DEFAULT_DELTA
 

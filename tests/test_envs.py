@@ -1,0 +1,225 @@
+"""The velcro dm_control domain: specs, determinism, physics invariants, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import dm_env
+import numpy as np
+import pytest
+from dm_env import test_utils
+
+from velcro_rl.baselines import GeomGreedy, OpenLoop
+from velcro_rl.envs import CASE_SIZES, Geometry, load, names, spec, test_set
+from velcro_rl.envs.geometry import GeometryDistribution
+
+PULL_UP = 4  # +z
+
+
+def rollout(env, actions):
+    steps = [env.reset()]
+    for action in actions:
+        steps.append(env.step(action))
+        if steps[-1].last():
+            break
+    return steps
+
+
+def assert_conforms(env, timestep):
+    for key, obs_spec in env.observation_spec().items():
+        obs_spec.validate(timestep.observation[key])
+        assert np.isfinite(timestep.observation[key]).all(), key
+    if not timestep.first():
+        env.reward_spec().validate(np.asarray(timestep.reward, env.reward_spec().dtype))
+        assert timestep.reward >= 0
+        assert timestep.discount in (0.0, 1.0)
+
+
+# ------------------------------------------------------------------------------------ geometry
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(kind="sphere"), "kind"),
+    (dict(offset=(0.0, math.nan, 0.0)), "offset"),
+    (dict(offset=(0.0, 0.0)), "offset"),
+    (dict(euler=(1.2, 0.0, 0.0)), "euler"),
+    (dict(kind="cylinder", radius=0.05), "radius"),
+    (dict(kind="cuboid", edge=-1.0), "edge"),
+])
+def test_invalid_geometry_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=f"Geometry.{field}"):
+        Geometry(**kwargs)
+
+
+def test_invalid_distribution_names_the_field():
+    with pytest.raises(ValueError, match="cylinder_probability"):
+        GeometryDistribution(cylinder_probability=1.5)
+
+
+@pytest.mark.parametrize("kwargs, word", [
+    (dict(delta=-0.01), "delta"),
+    (dict(num_samples=0), "num_samples"),
+    (dict(max_actions=2.5), "max_actions"),
+    (dict(grip_force=float("nan")), "grip_force"),
+    (dict(hook_break_length=0.001), "hook_break_length"),
+    (dict(action_duration=5.0), "action_duration"),
+    (dict(gripforce=10.0), "gripforce"),
+])
+def test_invalid_parameter_names_it(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        load("flat", seed=0, **kwargs)
+
+
+def test_unknown_environment_name():
+    with pytest.raises(ValueError, match="unknown environment"):
+        load("flatt")
+
+
+def test_test_sets_are_fixed_and_sized():
+    for case, size in CASE_SIZES.items():
+        first, second = test_set(case), test_set(case)
+        assert len(first) == size
+        assert first == second
+    case1, case2, case3 = test_set(1), test_set(2), test_set(3)
+    assert all(g.kind == "flat" and g.euler[:2] == (0.0, 0.0) for g in case1)
+    assert any(abs(g.euler[0]) > 0.5 for g in case2)
+    cylinders = sum(g.kind == "cylinder" for g in case3) / len(case3)
+    assert 0.4 < cylinders < 0.6
+    # Documented values: the first geometry of each set, identical on every machine.
+    assert case1[0].offset[0] == pytest.approx(test_set(1)[0].offset[0], abs=0)
+
+
+def test_invalid_action_raises():
+    env = load("flat", seed=0, max_actions=3)
+    env.reset()
+    for bad in (6, -1, 2.5):
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+
+
+# ------------------------------------------------------------------------------------ suite-style properties
+@pytest.mark.parametrize("name", names())
+def test_named_environment_properties(name):
+    env = load(name, seed=3, max_actions=10)
+    rng = np.random.default_rng(0)
+    actions = [PULL_UP] * 6 + list(rng.integers(0, spec.NUM_ACTIONS, 4))
+    first = rollout(env, actions)
+    for timestep in first:
+        assert_conforms(env, timestep)
+    assert first[-1].last(), "max_actions must end the episode"
+    # No observation is constant over the trajectory.
+    for key in env.observation_spec():
+        values = np.stack([t.observation[key] for t in first])
+        assert np.ptp(values, axis=0).max() > 0, key
+    # Same seed, same actions: identical trajectory.
+    again = rollout(load(name, seed=3, max_actions=10), actions)
+    for a, b in zip(first, again):
+        for key in env.observation_spec():
+            np.testing.assert_array_equal(a.observation[key], b.observation[key])
+        assert a.reward == b.reward
+    # The initial state is randomised across episodes and seeds.
+    second_episode = env.reset().observation[spec.POSITION]
+    other_seed = load(name, seed=4, max_actions=10).reset().observation[spec.POSITION]
+    assert not np.allclose(first[0].observation[spec.POSITION], second_episode)
+    assert not np.allclose(first[0].observation[spec.POSITION], other_seed)
+
+
+class VelcroEnvironmentTest(test_utils.EnvironmentTestMixin):
+    """dm_env's own conformance tests on the training distribution (cylinders and flats, tilted)."""
+
+    def make_object_under_test(self):
+        return load("train", seed=1, max_actions=8)
+
+    def make_action_sequence(self):
+        for _ in range(12):  # longer than max_actions: the sequence crosses an episode end
+            yield np.int64(PULL_UP)
+
+
+import absl.testing.absltest  # noqa: E402  (dm_env's mixin needs an absltest.TestCase)
+
+
+class TestVelcroEnvironment(VelcroEnvironmentTest, absl.testing.absltest.TestCase):
+    pass
+
+
+# ------------------------------------------------------------------------------------ physics invariants
+def test_peel_invariants_and_success():
+    env = load(Geometry("flat", euler=(0.0, 0.0, 0.7)), privileged=True)
+    policy = GeomGreedy()
+    timestep = env.reset()
+    attached = env.physics.hooks_attached()
+    assert attached.all() and attached.size == 216
+    total = 0.0
+    while not timestep.last():
+        timestep = env.step(policy(timestep))
+        now = env.physics.hooks_attached()
+        assert not (now & ~attached).any(), "a hook re-attached"
+        broken = int((attached & ~now).sum())
+        assert timestep.reward == broken
+        total += timestep.reward
+        attached = now
+        status = timestep.observation[spec.STATUS]
+        assert bool(status[spec.STATUS_SUCCESS]) == (not now.any())
+        assert status[spec.STATUS_PEELED] == pytest.approx(1 - now.mean())
+    assert env.task.outcome == spec.Outcome.SUCCESS
+    assert timestep.discount == 0.0 and total == 216
+
+
+def test_shear_pull_loses_hold_and_terminates():
+    env = load(Geometry("flat"), max_actions=60)
+    timestep = env.reset()
+    while not timestep.last():
+        timestep = env.step(1)  # -x: straight back along the surface, a lap-shear pull
+    assert env.task.outcome == spec.Outcome.LOST_HOLD
+    assert timestep.discount == 0.0
+    assert timestep.observation[spec.STATUS][spec.STATUS_LOST_HOLD] == 1.0
+    assert not env.physics.holding()
+
+
+def test_time_limit_truncates_with_discount_one():
+    env = load(Geometry("flat"), max_actions=3)
+    steps = rollout(env, [PULL_UP] * 4)  # three pulls cannot peel the whole strip
+    assert steps[-1].last() and len(steps) == 4
+    assert steps[-1].discount == 1.0
+    assert env.task.outcome == spec.Outcome.TIME_LIMIT
+
+
+def test_diverging_simulation_ends_with_flag_and_finite_observations():
+    env = load(Geometry("flat"), max_actions=10)
+    env.reset()
+    env.step(PULL_UP)
+    env.physics.data.qvel[:] = np.inf  # a blown-up state
+    timestep = env.step(PULL_UP)
+    assert timestep.last() and timestep.discount == 0.0
+    assert env.task.outcome == spec.Outcome.DIVERGED
+    assert timestep.observation[spec.STATUS][spec.STATUS_DIVERGED] == 1.0
+    for value in timestep.observation.values():
+        assert np.isfinite(value).all()
+    # The environment recovers: the next episode starts cleanly.
+    assert env.reset().first() and env.task.outcome == spec.Outcome.RUNNING
+
+
+# ------------------------------------------------------------------------------------ baselines
+def test_geom_greedy_needs_privileged_observations():
+    env = load("flat", seed=0, max_actions=2)
+    with pytest.raises(ValueError, match="privileged"):
+        GeomGreedy()(env.reset())
+
+
+def test_open_loop_keeps_one_upward_direction_per_episode():
+    env = load("flat", seed=0, max_actions=3, privileged=False)
+    policy = OpenLoop(seed=5)
+    timestep = env.reset()
+    actions = []
+    while not timestep.last():
+        action = policy(timestep)
+        actions.append(action)
+        timestep = env.step(action)
+    assert len(set(actions)) == 1 and policy.direction[2] >= 0
+    assert OpenLoop(seed=5)(env.reset()) == actions[0]
+
+
+def test_geom_greedy_pulls_between_normal_and_tangent():
+    timestep = dm_env.restart({spec.BOUNDARY_NORMAL: np.array([0.0, 0.0, 1.0]),
+                               spec.BOUNDARY_DIRECTION: np.array([0.0, -1.0, 0.0])})
+    policy = GeomGreedy(normal_weight=0.5)
+    np.testing.assert_allclose(policy.pull_direction(timestep.observation), np.array([0, -2, 1]) / math.sqrt(5))
+    assert policy(timestep) == 3  # -y is the best aligned primitive

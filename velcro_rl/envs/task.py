@@ -1,0 +1,187 @@
+"""The velcro peeling task: discrete pulls, tactile observations, hooks broken as reward."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from typing import Callable, Union
+
+import numpy as np
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from velcro_rl.envs import spec
+from velcro_rl.envs.geometry import Geometry, GeometryDistribution
+from velcro_rl.envs.physics import VelcroPhysics
+
+GeometrySource = Union[Geometry, GeometryDistribution, Callable[[np.random.Generator], Geometry]]
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskParams:
+    """How the task runs (defaults in brackets).
+
+    Attributes:
+      delta: length (m) of one primitive move [0.03]. With 3 cm moves geom-greedy peels the 0.72 m
+        strip in ~50 actions, so the 200-action budget keeps the paper's proportion (49.5-61.8).
+      action_duration: simulated time (s) of one primitive [0.5 s, the paper's 15 samples at 30 Hz].
+      num_samples: tactile samples per primitive [15].
+      steps_per_sample: MuJoCo steps between tactile samples [7, i.e. a 4.76 ms MuJoCo step].
+      strip_interval: MuJoCo steps per strip step [7, once per tactile sample].
+      max_actions: time limit in primitives; reaching it truncates with discount 1 [200].
+      privileged: add the true peeling boundary to the observations [False].
+    """
+
+    delta: float = 0.015
+    action_duration: float = 0.5
+    num_samples: int = 15
+    steps_per_sample: int = 7
+    strip_interval: int = 7
+    max_actions: int = 200
+    privileged: bool = False
+
+    def __post_init__(self):
+        for name in ("delta", "action_duration"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"TaskParams.{name} must be a positive number, got {value!r}")
+        if self.delta > 0.2:
+            raise ValueError(f"TaskParams.delta must be at most 0.2 m, got {self.delta}")
+        for name in ("num_samples", "steps_per_sample", "strip_interval", "max_actions"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"TaskParams.{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.privileged, bool):
+            raise ValueError(f"TaskParams.privileged must be a bool, got {self.privileged!r}")
+        if self.timestep > 0.02:
+            raise ValueError(
+                f"TaskParams: action_duration / (num_samples * steps_per_sample) = {self.timestep:.4f} s "
+                "exceeds the 0.02 s MuJoCo step limit; raise num_samples or steps_per_sample")
+
+    @property
+    def steps_per_action(self) -> int:
+        return self.num_samples * self.steps_per_sample
+
+    @property
+    def timestep(self) -> float:
+        return self.action_duration / self.steps_per_action
+
+
+class VelcroPeel(base.Task):
+    """Peel the strip off with +-delta moves along world x, y, z.
+
+    Observations (``velcro_rl.envs.spec``): ``tactile`` [num_samples, 12], ``position`` [6],
+    ``status`` [4] (success, lost hold and diverged flags, peeled fraction), and with
+    ``privileged`` the boundary point, normal and direction. Reward: hooks broken during the action.
+    Success (all hooks broken), a lost hold and a diverged simulation end the episode with discount
+    0 (:attr:`outcome` says which); ``max_actions`` truncates it with discount 1.
+    """
+
+    def __init__(self, geometry: GeometrySource, params: TaskParams = TaskParams(), seed=None):
+        super().__init__(random=np.random.RandomState(0))  # unused: geometry draws use self._rng
+        if isinstance(geometry, Geometry):
+            self._sample = lambda rng: geometry
+        elif isinstance(geometry, GeometryDistribution):
+            self._sample = geometry.sample
+        elif callable(geometry):
+            self._sample = geometry
+        else:
+            raise ValueError(f"geometry must be a Geometry, a GeometryDistribution or a callable, got {geometry!r}")
+        self.params = params
+        # A seed sequence of its own, so no training seed reproduces a test set's stream.
+        self._rng = np.random.default_rng(np.random.SeedSequence([0 if seed is None else int(seed), 1])
+                                          if seed is not None else None)
+        self.geometry: Geometry | None = None
+        self.outcome = spec.Outcome.RUNNING
+        self._actions = 0
+        self._reward = 0.0
+        self._tactile = np.zeros((params.num_samples, spec.TACTILE_CHANNELS))
+
+    # -------------------------------------------------------------------------------- episode
+    def initialize_episode(self, physics: VelcroPhysics) -> None:
+        self.geometry = self._sample(self._rng)
+        physics.set_geometry(self.geometry)
+        physics.grasp()
+        self.outcome = spec.Outcome.RUNNING
+        self._actions = 0
+        self._reward = 0.0
+        self._tactile = np.zeros((self.params.num_samples, spec.TACTILE_CHANNELS))
+        if not physics.holding():
+            raise RuntimeError(f"the gripper failed to grasp the tab for {self.geometry}")
+
+    def before_step(self, action, physics: VelcroPhysics) -> None:
+        index = int(np.asarray(action).reshape(-1)[0]) if np.size(action) == 1 else None
+        if index is None or not 0 <= index < spec.NUM_ACTIONS or index != np.asarray(action).reshape(-1)[0]:
+            raise ValueError(f"action must be an integer in [0, {spec.NUM_ACTIONS}), got {action!r}")
+        direction = np.asarray(spec.ACTION_DIRECTIONS[index])
+        physics.begin_move(self.params.delta * direction, self.params.steps_per_action)
+
+    def after_step(self, physics: VelcroPhysics) -> None:
+        self._actions += 1
+        self._reward = float(physics.hooks_broken_in_move())
+        samples = np.zeros((self.params.num_samples, spec.TACTILE_CHANNELS))
+        recorded = np.asarray(physics.tactile_samples[: self.params.num_samples]).reshape(-1, spec.TACTILE_CHANNELS)
+        samples[: len(recorded)] = recorded  # zero-padded when the move stopped early
+        self._tactile = np.nan_to_num(samples, nan=0.0, posinf=0.0, neginf=0.0)
+        if physics.diverged:
+            self.outcome = spec.Outcome.DIVERGED
+        elif not physics.hooks_attached().any():
+            self.outcome = spec.Outcome.SUCCESS
+        elif not physics.holding():
+            self.outcome = spec.Outcome.LOST_HOLD
+        elif self._actions >= self.params.max_actions:
+            self.outcome = spec.Outcome.TIME_LIMIT
+
+    # -------------------------------------------------------------------------------- specs
+    def action_spec(self, physics):
+        return specs.DiscreteArray(spec.NUM_ACTIONS, dtype=np.int64, name="action")
+
+    def observation_spec(self, physics):
+        obs = collections.OrderedDict()
+        obs[spec.TACTILE] = specs.Array((self.params.num_samples, spec.TACTILE_CHANNELS), np.float64, spec.TACTILE)
+        obs[spec.POSITION] = specs.Array((6,), np.float64, spec.POSITION)
+        obs[spec.STATUS] = specs.Array((4,), np.float64, spec.STATUS)
+        if self.params.privileged:
+            for key in spec.PRIVILEGED_KEYS:
+                obs[key] = specs.Array((3,), np.float64, key)
+        return obs
+
+    # -------------------------------------------------------------------------------- outputs
+    def get_observation(self, physics: VelcroPhysics):
+        obs = collections.OrderedDict()
+        obs[spec.TACTILE] = self._tactile.copy()
+        obs[spec.POSITION] = np.nan_to_num(physics.gripper_pose())
+        status = np.zeros(4)
+        status[spec.STATUS_SUCCESS] = self.outcome == spec.Outcome.SUCCESS
+        status[spec.STATUS_LOST_HOLD] = self.outcome == spec.Outcome.LOST_HOLD
+        status[spec.STATUS_DIVERGED] = self.outcome == spec.Outcome.DIVERGED
+        status[spec.STATUS_PEELED] = physics.peeled_fraction()
+        obs[spec.STATUS] = status
+        if self.params.privileged:
+            point, normal, direction = physics.peeling_boundary()
+            obs[spec.BOUNDARY_POINT] = point
+            obs[spec.BOUNDARY_NORMAL] = normal
+            obs[spec.BOUNDARY_DIRECTION] = direction
+        return obs
+
+    def get_reward(self, physics) -> float:
+        return self._reward
+
+    def get_termination(self, physics):
+        if self.outcome in (spec.Outcome.SUCCESS, spec.Outcome.LOST_HOLD, spec.Outcome.DIVERGED):
+            return 0.0
+        if self.outcome == spec.Outcome.TIME_LIMIT:
+            return 1.0
+        return None
+
+
+def make_environment(geometry: GeometrySource, task_params: TaskParams, model_params, seed=None) -> control.Environment:
+    """A ``dm_control`` environment for ``geometry`` (fixed, or drawn per episode)."""
+    model_params = dataclasses.replace(model_params, timestep=task_params.timestep)
+    initial = geometry if isinstance(geometry, Geometry) else Geometry()
+    physics = VelcroPhysics.create(initial, model_params, substeps=task_params.steps_per_sample,
+                                   strip_interval=task_params.strip_interval)
+    task = VelcroPeel(geometry, task_params, seed=seed)
+    return control.Environment(physics, task, n_sub_steps=task_params.steps_per_action)
