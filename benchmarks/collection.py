@@ -4,8 +4,11 @@ Measures, with a uniform random policy and one torch thread per process:
 
 * ``raw``: a bare dm_control loop (``env.step`` on ``velcro_rl.envs.load(name)``), ms per primitive step;
 * ``wrapped``: the full TorchRL pipeline at ``tau=1`` (DMControlWrapper + macro transform + DoubleToFloat
-  + normalisation + InitTracker/StepCounter/RewardSum), ``env.rollout``, ms per primitive step -- run
-  interleaved with ``raw`` (raw, wrapped, raw, ...) so both see the same machine load; medians of repeats;
+  + normalisation + InitTracker/StepCounter/RewardSum), ``env.rollout``, ms per primitive step. Each repeat
+  builds both from the same seed and replays the same random actions, so both simulate identical episodes
+  (a step's cost depends on the state); the two run back to back, in alternating order; medians of repeats;
+* ``wrapper_own``: inside the wrapped run, the time not spent in the dm_control env's ``step``/``reset``
+  (the TorchRL side alone), and ``overhead_ratio_in_run`` = wrapped / (wrapped - own);
 * primitive steps/s and decisions/s of the multi-step env (``--tau``, default 8) with 1 and 2 workers
   (``ParallelEnv`` for 2).
 
@@ -49,17 +52,62 @@ def fake_factory(seed, time_limit=200):
     return fake_velcro.load(seed=seed, time_limit=time_limit)
 
 
-def raw_ms_per_step(dm_env, steps: int, rng: np.random.Generator) -> float:
-    """Bare dm_control loop: ms per primitive step (auto-resets included)."""
-    n_actions = dm_env.action_spec().num_values
-    actions = rng.integers(0, n_actions, size=steps)
+def raw_ms_per_step(dm_env, actions: np.ndarray) -> float:
+    """Bare dm_control loop over ``actions``: ms per primitive step (resets after a last step included)."""
     dm_env.reset()
     t0 = time.perf_counter()
     for a in actions:
         ts = dm_env.step(a)
         if ts.last():
             dm_env.reset()
-    return 1e3 * (time.perf_counter() - t0) / steps
+    return 1e3 * (time.perf_counter() - t0) / len(actions)
+
+
+class ReplayActions:
+    """Policy that plays a fixed action sequence (one-hot), so the wrapped env simulates exactly what the raw
+    loop simulated: same seed, same actions, same episodes -> the time difference is the wrapper's."""
+
+    def __init__(self, actions: np.ndarray, n_actions: int):
+        self.actions = torch.as_tensor(actions, dtype=torch.long)
+        self.n_actions = n_actions
+        self.t = 0
+
+    def __call__(self, td):
+        td.set("action", torch.nn.functional.one_hot(self.actions[self.t], self.n_actions).long())
+        self.t += 1
+        return td
+
+
+def _timed(fn, acc: list):
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            acc[0] += time.perf_counter() - t0
+
+    return wrapper
+
+
+def wrapped_ms_per_step(env, actions: np.ndarray, n_actions: int) -> tuple[float, float]:
+    """TorchRL rollout (tau=1: one primitive per decision) replaying ``actions``.
+
+    Returns (ms per primitive step, ms per step spent outside the dm_control env's own ``step``/``reset``,
+    i.e. the wrapper's own cost measured inside the same run).
+    """
+    dm_env = env.base_env._env
+    inside = [0.0]
+    dm_env.step = _timed(type(dm_env).step.__get__(dm_env), inside)
+    dm_env.reset = _timed(type(dm_env).reset.__get__(dm_env), inside)
+    try:
+        with torch.no_grad():
+            t0 = time.perf_counter()
+            td = env.rollout(len(actions), ReplayActions(actions, n_actions), break_when_any_done=False)
+            dt = time.perf_counter() - t0
+    finally:
+        del dm_env.step, dm_env.reset
+    assert int(td["next", "macro_steps"].sum()) == len(actions)
+    return 1e3 * dt / len(actions), 1e3 * (dt - inside[0]) / len(actions)
 
 
 def rollout_rates(env, decisions: int) -> tuple[float, float, float]:
@@ -129,15 +177,27 @@ def main(argv=None) -> dict:
     cfg = EnvConfig(name=args.name, seed=0, tau=1, stop_rule=args.stop_rule, norm_steps=min(steps, 50))
     norm_state = estimate_normalizer_state(cfg, factory)
 
-    dm_env = factory(0) if factory else make_dm_env(cfg, 0)
-    wrapped = make_env(cfg, norm_state=norm_state, dm_env_factory=factory)
-    raw_ms, wrapped_ms = [], []
-    raw_ms_per_step(dm_env, max(steps // 10, 5), rng)  # warm-up
-    rollout_rates(wrapped, max(steps // 10, 5))
-    for _ in range(args.repeats):
-        raw_ms.append(raw_ms_per_step(dm_env, steps, rng))
-        wrapped_ms.append(rollout_rates(wrapped, steps)[0])
-    wrapped.close()
+    def dm(seed):
+        return factory(seed) if factory else make_dm_env(cfg, seed)
+
+    n_actions = dm(0).action_spec().num_values
+    raw_ms, wrapped_ms, own_ms = [], [], []
+    for repeat in range(args.repeats + 1):  # repeat 0 is a warm-up
+        seed = 100 + repeat
+        actions = rng.integers(0, n_actions, size=steps if repeat else max(steps // 10, 5))
+        raw_env = dm(seed)
+        wrapped = make_env(dataclasses.replace(cfg, seed=seed), norm_state=norm_state, dm_env_factory=factory)
+        # alternate the order so slow drifts of the machine's load hit both sides alike
+        if repeat % 2:
+            r, (w, own) = raw_ms_per_step(raw_env, actions), wrapped_ms_per_step(wrapped, actions, n_actions)
+        else:
+            (w, own), r = wrapped_ms_per_step(wrapped, actions, n_actions), raw_ms_per_step(raw_env, actions)
+        wrapped.close()
+        if repeat:
+            raw_ms.append(r)
+            wrapped_ms.append(w)
+            own_ms.append(own)
+    dm_env = dm(0)
     raw_med, wrapped_med = statistics.median(raw_ms), statistics.median(wrapped_ms)
     result = {
         "env": "fake" if args.fake else str(args.name),
@@ -145,6 +205,9 @@ def main(argv=None) -> dict:
         "wrapped_ms_per_step": wrapped_med,
         "overhead_ratio": wrapped_med / raw_med,
         "overhead_ms_per_step": wrapped_med - raw_med,
+        # the wrapper's own time, timed inside the wrapped run (robust to load drift between runs)
+        "wrapper_own_ms_per_step": statistics.median(own_ms),
+        "overhead_ratio_in_run": statistics.median(w / (w - o) for w, o in zip(wrapped_ms, own_ms)),
         "repeats": args.repeats,
         "steps_per_repeat": steps,
         "tau": args.tau,
@@ -177,6 +240,7 @@ def main(argv=None) -> dict:
             print(f"{key:<34}{value:>12.4g}")
     print(f"raw ms/step repeats:     {[round(v, 4) for v in raw_ms]}")
     print(f"wrapped ms/step repeats: {[round(v, 4) for v in wrapped_ms]}")
+    print(f"wrapper-own ms/step:     {[round(v, 4) for v in own_ms]}")
     print(json.dumps(result))
     return result
 
