@@ -17,6 +17,22 @@ tau: 8
 env:
   tau: ${tau}
 
+# The default experiment: sized for "beat open loop on test case 1 within 60 minutes" on a
+# 2-core CPU machine (train.max_minutes=60). The paper's own setting is experiment=paper.
+replay:
+  capacity: 50000
+  batch_size: 32
+loss:
+  hard_period: 250
+exploration:
+  exp_episodes: 150.0
+train:
+  updates_per_batch: 6
+  async_collection: true
+checkpoint:
+  every_frames: 0
+  every_minutes: 10.0
+
 hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}

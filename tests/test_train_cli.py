@@ -35,6 +35,7 @@ TINY = [
     "eval.every_frames=0",
     "eval.episodes=1",
     "checkpoint.every_frames=0",
+    "train.async_collection=false",  # covered by test_async_collection_iteration; spawning costs seconds
 ]
 # One run per row; together the rows cover every value of every group.
 COMBOS = [
@@ -85,7 +86,7 @@ def test_async_collection_iteration(tmp_path):
     from velcro_rl.train import train
 
     with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose("train", overrides=["logger=none", "train.async_collection=true", *TINY])
+        cfg = compose("train", overrides=["logger=none", *TINY, "train.async_collection=true"])
     summary = train(cfg, run_dir=tmp_path)
     assert summary["counters"]["frames"] == 20 and summary["counters"]["updates"] >= 1
     assert summary["last_eval"]["episodes"] == 1

@@ -26,6 +26,7 @@ import logging
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -201,7 +202,7 @@ class Trainer:
                 norm_state = estimate_normalizer_state(env_cfg, factory)
             self.norm_state = norm_state if env_cfg.normalize else None
             self.env = None
-            self._env_fn = functools.partial(make_env, env_cfg, primers, self.norm_state, factory)
+            self._env_fn = functools.partial(_worker_env, env_cfg, primers, self.norm_state, factory)
         else:
             self.env = make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
             self.norm_state = normalizer_state(self.env)
@@ -525,6 +526,35 @@ class Trainer:
                 closer()
             except Exception:  # noqa: BLE001
                 pass
+
+
+def _worker_env(env_cfg, primers, norm_state, factory):
+    """Build the training env inside the async collector's worker process.
+
+    The worker asks the kernel to kill it when the training process dies (Linux
+    ``PR_SET_PDEATHSIG``), so a SIGKILLed run leaves no orphan collector spinning.
+    """
+    from velcro_rl.envs.torchrl_env import make_env
+
+    torch.set_num_threads(1)
+    _die_with_parent()
+    return make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
+
+
+def _die_with_parent() -> None:
+    import multiprocessing
+
+    if not sys.platform.startswith("linux") or multiprocessing.parent_process() is None:
+        return  # only in worker processes (never tie the training process to its shell)
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the parent already died before the call
+            os._exit(1)
+    except OSError:
+        pass
 
 
 def make_optimizer(params, cfg) -> torch.optim.Optimizer:

@@ -17,6 +17,7 @@ optim:
   lr: 2.0e-5
 loss:
   gamma: 0.96
+  hard_period: 1000
 exploration:
   schedule: exponential
   exp_floor: 0.05
@@ -30,6 +31,7 @@ train:
   total_frames: null
   total_episodes: 1500
   max_minutes: null
+  updates_per_batch: 8
 eval:
   every_frames: 20000
   episodes: 20

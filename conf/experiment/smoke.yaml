@@ -11,7 +11,7 @@ train:
   learning_starts: 40
   updates_per_batch: 2
 replay:
-  capacity: 20000
+  capacity: 2000
   batch_size: 16
 eval:
   every_frames: 0
