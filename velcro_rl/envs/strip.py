@@ -119,6 +119,7 @@ class Strip:
         off = band_index(3 * a[:, None] + rr, 3 * b[:, None] + cc)
         self._link_index = np.concatenate([diag_a, diag_b, off], 1)  # [L, 21]
         self._slack_tolerance = 1e-4  # m: how far a step may stretch a link it treated as slack
+        self._max_node_step = 0.02  # m
         self._handle_dofs = (3 * self.handle_nodes[:, None] + np.arange(3)).ravel()
         nodes = np.arange(self.num_nodes)
         self._node_block_index = band_index(3 * nodes[:, None] + r, 3 * nodes[:, None] + c)  # [N, 6]
@@ -181,28 +182,30 @@ class Strip:
         below = np.flatnonzero(depth < 0)
         force[below] -= p.surface_stiffness * depth[below, None] * self.normals[below]
 
-        # Matrix c/dt + H in upper banded storage. Links contribute while taut. A linearised step
-        # ignores slack links and could overstretch them, so the step is re-solved with any link it
-        # would stretch taut counted as taut (an active-set iteration; rarely more than one pass).
+        # Matrix c/dt + H in upper banded storage. A linearised step ignores slack links and nodes
+        # above the surface, and could overstretch the ones or push the others through it; so the
+        # step is re-solved with such links counted taut and such nodes held at the surface (an
+        # active-set iteration, rarely more than one pass). Both are conservative: they only add
+        # stiffness, never force.
         r, c = self._upper_r, self._upper_c
         handle_k = self._spring_blocks(h_tension, h_unit, h_length, p.link_stiffness)
-        node_blocks = np.zeros((n_nodes, 3, 3))
-        node_blocks[self.handle_nodes] += handle_k
-        normals_below = self.normals[below]
-        node_blocks[below] += p.surface_stiffness * normals_below[:, :, None] * normals_below[:, None, :]
-        base = np.bincount(self._node_block_index.ravel(), weights=node_blocks[:, r, c].ravel(),
-                           minlength=self._band_size)
         diagonal = np.full(self._n, p.drag / dt)
         diagonal[np.repeat(hooked, 3)] += p.hook_stiffness
-        base[self._main_diagonal] += diagonal
         n = self._active_dofs()
         active = tension > 0
+        on_surface = depth < 0
         for _ in range(4):
             taut = np.flatnonzero(active)
-            # A link taken taut with no tension yet still gets its axial stiffness.
             link_k = self._spring_blocks(tension[taut], unit[taut], length[taut], p.link_stiffness)
             values = np.concatenate([link_k[:, r, c], link_k[:, r, c], -link_k.reshape(-1, 9)], 1).ravel()
-            band = base + np.bincount(self._link_index[taut].ravel(), weights=values, minlength=self._band_size)
+            band = np.bincount(self._link_index[taut].ravel(), weights=values, minlength=self._band_size).astype(float)
+            node_blocks = np.zeros((n_nodes, 3, 3))
+            node_blocks[self.handle_nodes] += handle_k
+            normals_on = self.normals[on_surface]
+            node_blocks[on_surface] += p.surface_stiffness * normals_on[:, :, None] * normals_on[:, None, :]
+            band += np.bincount(self._node_block_index.ravel(), weights=node_blocks[:, r, c].ravel(),
+                                minlength=self._band_size)
+            band[self._main_diagonal] += diagonal
             # Solve only the leading columns (nodes are ordered column by column): the peeled part
             # and a window of attached columns; nodes beyond the window are held where they are.
             factor, info = lapack.dpbtrf(band.reshape(self._kd + 1, self._n)[:, :n])
@@ -215,9 +218,18 @@ class Strip:
             new_delta = positions[b] - positions[a]
             new_length = np.sqrt(np.einsum("ij,ij->i", new_delta, new_delta))
             overstretched = ~active & (new_length > self.rest_lengths + self._slack_tolerance)
-            if not overstretched.any():
+            through = ~on_surface & (np.einsum("ij,ij->i", positions - self.surface_points, self.normals)
+                                     < -self._slack_tolerance)
+            if not (overstretched.any() or through.any()):
                 break
             active |= overstretched
+            on_surface |= through
+        # A trust region: no node moves more than max_node_step in one step (keeps a rare bad
+        # linearisation from throwing the strip; the next steps finish the motion).
+        largest = np.abs(delta).max() if delta.size else 0.0
+        if largest > self._max_node_step:
+            positions = x.copy()
+            positions.reshape(-1)[:n] += delta * (self._max_node_step / largest)
         self.positions = positions
 
         # Condensed coupling of the handle: G maps a rigid handle motion to its points' motion.
