@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Sets up the project's virtual environment (once) and runs a job in it.
+#   bash scripts/run.sh train [hydra overrides...]   # the main job: python -m velcro_rl.train
+#   bash scripts/run.sh test  [pytest args...]       # the test suite
+#   bash scripts/run.sh evaluate [hydra overrides...]
+#   bash scripts/run.sh python ...                   # anything else inside the venv
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON="${PYTHON:-}"
+if [ -z "$PYTHON" ]; then
+  for candidate in python3.11 python3; do
+    if command -v "$candidate" >/dev/null 2>&1; then PYTHON="$candidate"; break; fi
+  done
+fi
+"$PYTHON" -c 'import sys; assert sys.version_info >= (3, 11), f"velcro-rl needs Python >= 3.11, found {sys.version}"'
+
+VENV=.venv
+STAMP="$VENV/.installed-$(sha1sum pyproject.toml | cut -c1-12)"
+if [ ! -f "$STAMP" ]; then
+  echo "[velcro-rl] setting up $VENV (first run: a few minutes)" >&2
+  [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"
+  "$VENV/bin/python" -m pip install --quiet --upgrade pip
+  "$VENV/bin/python" -m pip install --quiet -e '.[dev]'
+  rm -f "$VENV"/.installed-*
+  touch "$STAMP"
+fi
+
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+export WANDB_MODE="${WANDB_MODE:-offline}"
+job="${1:-train}"
+shift || true
+case "$job" in
+  train)    exec "$VENV/bin/python" -m velcro_rl.train "$@" ;;
+  evaluate) exec "$VENV/bin/python" -m velcro_rl.evaluate "$@" ;;
+  test)     exec "$VENV/bin/python" -m pytest -q "$@" ;;
+  python)   exec "$VENV/bin/python" "$@" ;;
+  *) echo "usage: bash scripts/run.sh {train|evaluate|test|python} [args...]" >&2; exit 2 ;;
+esac
