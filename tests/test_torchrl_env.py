@@ -21,6 +21,7 @@ import fake_velcro as F
 from velcro_rl.envs import spec as S
 from velcro_rl.envs.torchrl_env import (
     GEOMETRY_INDEX,
+    NORM_SEED_OFFSET,
     EnvConfig,
     make_env,
     make_eval_env,
@@ -313,6 +314,20 @@ def test_normalizer_roundtrip_frozen_and_masked(fake_velcro_factory):
         expected_pos = (r[S.POSITION] - state[S.POSITION]["loc"]) / state[S.POSITION]["scale"]
         torch.testing.assert_close(a[S.POSITION], expected_pos)
     assert repeated_any and (~first[1]["tactile_mask"]).any()
+
+    # the statistics are those of a seeded random rollout: valid tactile rows of decisions, all positions
+    ref_env = make_env(dataclasses.replace(cfg, normalize=False, seed=cfg.seed + NORM_SEED_OFFSET), dm_env_factory=factory)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed + NORM_SEED_OFFSET)
+        data = ref_env.rollout(cfg.norm_steps, break_when_any_done=False)
+    decided = data[data["macro_steps"].squeeze(-1) > 0]
+    rows = decided[S.TACTILE][decided["tactile_mask"]].double()
+    torch.testing.assert_close(state[S.TACTILE]["loc"], rows.mean(0).float())
+    torch.testing.assert_close(state[S.TACTILE]["scale"], rows.std(0).float())
+    pos = data[S.POSITION].double()
+    torch.testing.assert_close(state[S.POSITION]["loc"], pos.mean(0).float())
+    pos_std = pos.std(0)
+    torch.testing.assert_close(state[S.POSITION]["scale"], torch.where(pos_std > 1e-6, pos_std, 1.0).float())
 
     # state_dict carries the statistics too
     norm = [t for t in env.transform if isinstance(t, MaskedObservationNorm)][0]

@@ -57,6 +57,7 @@ __all__ = [
     "DEFAULT_DELTA",
     "DEFAULT_FORCE_THRESHOLD",
     "GEOMETRY_INDEX",
+    "NORM_SEED_OFFSET",
     "OBS_MODES",
     "EnvConfig",
     "GeometryCycleEnvironment",
@@ -230,7 +231,8 @@ def estimate_normalizer_state(
     The env has the same macro-action/ablation pipeline as ``cfg`` and seed ``cfg.seed +
     NORM_SEED_OFFSET``; the uniform random actions come from a forked, seeded torch RNG (the caller's RNG
     state is untouched). Returns ``{key: {"loc": float32 tensor, "scale": float32 tensor}}`` for the
-    policy-visible ``tactile`` (per channel, padded rows excluded) and ``position`` (per dim).
+    policy-visible ``tactile`` (per channel, over the valid rows of decisions: padding and reset
+    placeholders excluded) and ``position`` (per dim, all entries).
     """
     steps = cfg.norm_steps if num_steps is None else num_steps
     keys = _norm_keys(cfg)
@@ -245,8 +247,16 @@ def estimate_normalizer_state(
             data = env.rollout(steps, break_when_any_done=False)
     finally:
         env.close()
-    # root entries: the reset observation and every decision's result except the very last
-    return estimate_norm_stats(data, keys)
+    # root entries: reset observations and every decision's result except the very last. Tactile statistics
+    # come from decisions only (macro_steps > 0): a reset's tactile is a placeholder (the simulator returns
+    # zeros before the first move), not a sensor reading; position statistics use every entry.
+    stats = {}
+    if S.POSITION in keys:
+        stats.update(estimate_norm_stats(data, [S.POSITION]))
+    if S.TACTILE in keys:
+        decided = data[data.get(MACRO_STEPS).reshape(-1) > 0]
+        stats.update(estimate_norm_stats(decided, [S.TACTILE]))
+    return {k: stats[k] for k in keys}
 
 
 def make_env(
