@@ -392,6 +392,9 @@ def run_ambiguity(args, out: Path) -> dict:
     params = env.task.params
     pulls = {("peel", k): v for k, v in PEEL_PULLS.items()}
     pulls.update({("wrong", k): v for k, v in WRONG_PULLS.items()})
+    if args.ambiguity_pulls != "all":
+        keep = set(args.ambiguity_pulls.split(","))
+        pulls = {key: v for key, v in pulls.items() if key[1] in keep}
     rows = []
     bar = _tqdm(total=len(args.ambiguity_etas) * len(pulls), desc="ambiguity")
     for eta in args.ambiguity_etas:
@@ -409,12 +412,15 @@ def run_ambiguity(args, out: Path) -> dict:
     def dist(kind):
         f = np.array([r["peak_force"] for r in rows if r["kind"] == kind])
         b = np.array([r["broken"] for r in rows if r["kind"] == kind])
+        if f.size == 0:
+            return {"n": 0, "median_N": None, "max_N": None, "min_N": None, "median_broken": None, "max_broken": None}
         return {"n": int(f.size), "median_N": float(np.median(f)), "max_N": float(f.max()), "min_N": float(f.min()),
                 "median_broken": float(np.median(b)), "max_broken": int(b.max())}
 
     summary = {"peel": dist("peel"), "wrong": dist("wrong")}
     summary["wrong_over_peel_median"] = (summary["wrong"]["median_N"] / summary["peel"]["median_N"]
-                                         if summary["peel"]["median_N"] > 0 else None)
+                                         if summary["peel"]["median_N"] and summary["wrong"]["median_N"] is not None
+                                         else None)
     print(f"\n== ambiguity: peak |f1+f2| (N) / hooks broken over {args.ambiguity_primitives} primitives from "
           "pre-peeled flat states")
     names = [k for _, k in pulls]
@@ -425,6 +431,8 @@ def run_ambiguity(args, out: Path) -> dict:
         print(f"{eta:.1f}  " + " ".join(c.rjust(17) for c in cells))
     for kind in ("peel", "wrong"):
         s = summary[kind]
+        if not s["n"]:
+            continue
         print(f"{kind:5s}: median {s['median_N']:.1f} N, max {s['max_N']:.1f} N, min {s['min_N']:.1f} N, "
               f"median hooks broken {s['median_broken']:.0f}")
     ratio = summary["wrong_over_peel_median"]
@@ -455,16 +463,19 @@ def parse_args(argv=None):
     p.add_argument("--cone-radii", default="0.6,0.9,1.2")
     p.add_argument("--ambiguity-etas", default="0.2,0.5,0.8")
     p.add_argument("--ambiguity-primitives", type=int, default=2)
+    p.add_argument("--ambiguity-pulls", default="all", help="comma-separated pull names, or all")
     args = p.parse_args(argv)
     if args.quick:
         args.episodes = min(args.episodes, 1)
         args.max_actions = args.max_actions or 3
-        args.thetas = "45,135"
+        args.thetas = "90"
         args.void_etas = "0,0.5"
         args.void_primitives = 1
         args.cone_radii = "0.9"
+        args.max_actions = min(args.max_actions, 2)
         args.ambiguity_etas = "0.5"
         args.ambiguity_primitives = 1
+        args.ambiguity_pulls = "theta45,side+y"
     args.only = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = set(args.only) - set(SECTIONS)
     if unknown:
@@ -509,6 +520,7 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
+    machine = machine_info()  # at the start: the commit being measured
     from velcro_rl.envs import ModelParams, TaskParams
 
     import dataclasses
@@ -526,7 +538,7 @@ def main(argv=None) -> dict:
             print(f"[{section}: {timings[section]:.1f} s]")
     wall = time.perf_counter() - start
     final = {"benchmark": "fidelity", "sections": args.only, "episodes": args.episodes, "quick": args.quick,
-             **headline(results), "params": params, "machine": machine_info(), "section_wall_s": timings,
+             **headline(results), "params": params, "machine": machine, "section_wall_s": timings,
              "wall_s": round(wall, 1), "out": str(args.out)}
     with open(args.out / "fidelity.json", "w") as f:
         json.dump(_common.jsonable({**final, "details": results}), f, indent=1)
