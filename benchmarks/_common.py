@@ -95,13 +95,14 @@ def pre_peel(physics, columns: int) -> None:
 def primitive(physics, displacement, nsteps: int) -> dict:
     """One straight move of the gripper by ``displacement`` (m, world) over ``nsteps`` MuJoCo steps.
 
-    Returns the peak and mean net fingertip force, hooks broken, and whether the hold and the
+    Returns the net fingertip force of each sample (``forces``), its peak and mean, hooks broken, and whether the hold and the
     simulation survived.
     """
     physics.begin_move(np.asarray(displacement, float), nsteps)
     physics.step(nsteps)
     force = net_force(physics.tactile_samples)
-    return {"peak_force": float(force.max()) if force.size else 0.0,
+    return {"forces": force,
+            "peak_force": float(force.max()) if force.size else 0.0,
             "mean_force": float(force.mean()) if force.size else 0.0,
             "samples": int(force.size),
             "broken": int(physics.hooks_broken_in_move()),
@@ -111,13 +112,17 @@ def primitive(physics, displacement, nsteps: int) -> dict:
 
 
 def straight_pull(physics, direction, delta: float, nsteps: int, max_primitives: int) -> dict:
-    """Repeats :func:`primitive` along ``direction`` until success, lost hold, divergence or the limit."""
+    """Repeats :func:`primitive` along ``direction`` until success, lost hold, divergence or the limit.
+
+    ``peak_force`` is the largest net force of any sample of the pull; ``p90_force`` the 90th percentile
+    of all its samples (robust to single-sample spikes)."""
     direction = np.asarray(direction, float)
-    peaks, broken = [], 0
+    peaks, broken, forces = [], 0, []
     outcome = "time_limit"
     for _ in range(max_primitives):
         r = primitive(physics, direction * delta, nsteps)
         peaks.append(r["peak_force"])
+        forces.append(r["forces"])
         broken += r["broken"]
         if r["diverged"]:
             outcome = "diverged"
@@ -130,7 +135,8 @@ def straight_pull(physics, direction, delta: float, nsteps: int, max_primitives:
             break
     return {"outcome": outcome, "primitives": len(peaks), "broken": broken,
             "peeled_fraction": float(physics.peeled_fraction()),
-            "peak_force": float(max(peaks)) if peaks else 0.0, "peaks": peaks}
+            "peak_force": float(max(peaks)) if peaks else 0.0, "peaks": peaks,
+            "p90_force": float(np.percentile(np.concatenate(forces), 90)) if forces and sum(map(len, forces)) else 0.0}
 
 
 def jsonable(o):

@@ -14,7 +14,10 @@ Sections (``--only`` selects a comma-separated subset; all by default):
   of ``--void-primitives`` primitives; the map holds the peak net fingertip force |f1 + f2| over the pull.
   A direction is "weak" when that peak is under ``--weak-threshold`` N (default 5 N, the default
   force_threshold of the multi-step transform's stop rule) -- also reported against 20 % of the map's
-  maximum. For the simulator to show the paper's void, the weak share must grow with eta.
+  maximum, as the peak above a reference pull with every hook detached (``peak - ref < threshold``: what
+  the handle alone feels -- weight, the foot sliding on or leaving the table -- is not strip feedback),
+  and with the 90th percentile of the pull's samples instead of the peak (robust to single-sample
+  spikes). For the simulator to show the paper's void, the weak share must grow with eta.
   Pre-peel check: hooks broken while settling (must be 0), and how far the peeled nodes lift off the
   surface during the theta = 90 pull (they must move: a peeled part glued in place would not).
 * ``cone`` (paper Fig. 4, "peeling cone"): straight pulls at angle theta from the grasp point until
@@ -200,12 +203,13 @@ def run_void(args, out: Path) -> dict:
     n_columns = ph.params.columns
     etas, thetas = args.void_etas, args.thetas
     peak = np.full((len(etas), len(thetas)), np.nan)
+    p90 = np.full((len(etas), len(thetas)), np.nan)
     broken = np.zeros((len(etas), len(thetas)), int)
     held = np.ones((len(etas), len(thetas)), bool)
     rest_force = np.zeros(len(etas))
     settle_broken = np.zeros(len(etas), int)
     lift = np.full(len(etas), np.nan)
-    bar = _tqdm(total=len(etas) * len(thetas), desc="void")
+    bar = _tqdm(total=(len(etas) + 1) * len(thetas), desc="void")
     for i, eta in enumerate(etas):
         columns = int(round(eta * n_columns))
         for j, theta in enumerate(thetas):
@@ -216,19 +220,32 @@ def run_void(args, out: Path) -> dict:
             before = ph.strip.positions[:peeled_nodes].copy()
             r = straight_pull(ph, pull_direction(theta), params.delta, params.steps_per_action, args.void_primitives)
             peak[i, j] = r["peak_force"]
+            p90[i, j] = r["p90_force"]
             broken[i, j] = r["broken"]
             held[i, j] = r["outcome"] not in ("lost_hold", "diverged")
             if peeled_nodes and abs(theta - 90) < 1e-9:
                 normals = ph.strip.normals[:peeled_nodes]
                 lift[i] = float(np.max(np.einsum("ij,ij->i", ph.strip.positions[:peeled_nodes] - before, normals)))
             bar.update(1)
+    # Reference: the same pulls with every hook detached (what the handle and gripper alone feel: its
+    # weight, the foot leaving or sliding on the table, accelerations). Force above it is the strip's.
+    ref_peak, ref_p90 = np.zeros(len(thetas)), np.zeros(len(thetas))
+    for j, theta in enumerate(thetas):
+        _fresh_state(env, n_columns)
+        r = straight_pull(ph, pull_direction(theta), params.delta, params.steps_per_action, args.void_primitives)
+        ref_peak[j], ref_p90[j] = r["peak_force"], r["p90_force"]
+        bar.update(1)
     if hasattr(bar, "close"):
         bar.close()
     env.close()
     finite_max = float(np.nanmax(peak)) if np.isfinite(peak).any() else 0.0
     weak_abs = (peak < args.weak_threshold).mean(1)
     weak_rel = (peak < 0.2 * finite_max).mean(1)
+    weak_excess = (peak - ref_peak[None, :] < args.weak_threshold).mean(1)
+    weak_p90 = (p90 < args.weak_threshold).mean(1)
     trend = _trend(etas, weak_abs)
+    trends = {"abs": trend, "rel20": _trend(etas, weak_rel), "excess": _trend(etas, weak_excess),
+              "p90": _trend(etas, weak_p90)}
 
     print(f"\n== tactile void: peak |f1+f2| (N) over a {args.void_primitives}-primitive straight pull, "
           f"flat strip, rows eta, columns theta (deg)")
@@ -239,8 +256,19 @@ def run_void(args, out: Path) -> dict:
         lifted = f"{1000 * lift[i]:.1f}" if np.isfinite(lift[i]) else "-"
         print(f"{eta:.1f}  {cells}   {100 * weak_abs[i]:8.0f}% {100 * weak_rel[i]:10.0f}%  {rest_force[i]:6.2f}"
               f"  {settle_broken[i]:13d}  {lifted:>9s}")
-    print(f"map max {finite_max:.1f} N; weak share vs eta: Spearman rho = {trend['spearman']}, "
-          f"first-to-last change = {trend['change']}  (must grow for the paper's tactile void)")
+    print("ref  " + " ".join(f"{v:6.1f}" for v in ref_peak) + "   (all hooks detached: handle and gripper alone)")
+    print(f"map max {finite_max:.1f} N. Weak share per eta (must grow with eta for the paper's tactile void):")
+    print(f"{'eta':4s} {'peak<thr':>9s} {'peak<20%max':>12s} {'peak-ref<thr':>13s} {'p90<thr':>8s}   (thr = "
+          f"{args.weak_threshold:g} N)")
+    for i, eta in enumerate(etas):
+        print(f"{eta:.1f}  {100 * weak_abs[i]:8.0f}% {100 * weak_rel[i]:11.0f}% {100 * weak_excess[i]:12.0f}% "
+              f"{100 * weak_p90[i]:7.0f}%")
+    print("trend (Spearman rho of the weak share against eta, last - first): " +
+          ", ".join(f"{k} rho {t['spearman']} change {t['change']}" for k, t in trends.items()))
+    print("p90 of the net force over the pull's samples (N), robust to single-sample spikes:")
+    for i, eta in enumerate(etas):
+        print(f"{eta:.1f}  " + " ".join(f"{v:6.1f}" for v in p90[i]))
+    print("ref  " + " ".join(f"{v:6.1f}" for v in ref_p90))
     print("hooks broken during each pull:")
     for i, eta in enumerate(etas):
         print(f"{eta:.1f}  " + " ".join(f"{v:6d}" for v in broken[i]))
@@ -248,7 +276,9 @@ def run_void(args, out: Path) -> dict:
     return {"etas": list(etas), "thetas": list(thetas), "peak_force": peak, "hooks_broken": broken,
             "held": held, "rest_force": rest_force, "settle_broken": settle_broken, "peeled_lift_at_90_m": lift,
             "weak_threshold_N": args.weak_threshold, "weak_share": weak_abs, "weak_share_rel20": weak_rel,
-            "map_max_N": finite_max, "weak_trend": trend, "primitives": args.void_primitives}
+            "weak_share_excess": weak_excess, "weak_share_p90": weak_p90, "p90_force": p90,
+            "reference_peak_force": ref_peak, "reference_p90_force": ref_p90,
+            "map_max_N": finite_max, "weak_trend": trend, "weak_trends": trends, "primitives": args.void_primitives}
 
 
 def _trend(x, y) -> dict:
@@ -403,6 +433,7 @@ def run_ambiguity(args, out: Path) -> dict:
             _fresh_state(env, columns)
             r = straight_pull(ph, direction, params.delta, params.steps_per_action, args.ambiguity_primitives)
             rows.append({"eta": eta, "kind": kind, "pull": name, "peak_force": r["peak_force"],
+                         "p90_force": r["p90_force"],
                          "broken": r["broken"], "outcome": r["outcome"]})
             bar.update(1)
     if hasattr(bar, "close"):
@@ -414,7 +445,8 @@ def run_ambiguity(args, out: Path) -> dict:
         b = np.array([r["broken"] for r in rows if r["kind"] == kind])
         if f.size == 0:
             return {"n": 0, "median_N": None, "max_N": None, "min_N": None, "median_broken": None, "max_broken": None}
-        return {"n": int(f.size), "median_N": float(np.median(f)), "max_N": float(f.max()), "min_N": float(f.min()),
+        q = np.array([r["p90_force"] for r in rows if r["kind"] == kind])
+        return {"n": int(f.size), "median_N": float(np.median(f)), "median_p90_N": float(np.median(q)), "max_N": float(f.max()), "min_N": float(f.min()),
                 "median_broken": float(np.median(b)), "max_broken": int(b.max())}
 
     summary = {"peel": dist("peel"), "wrong": dist("wrong")}
@@ -499,7 +531,9 @@ def headline(results: dict) -> dict:
         v = results["void"]
         h["void"] = {"etas": v["etas"], "thetas": v["thetas"], "weak_threshold_N": v["weak_threshold_N"],
                      "weak_share": v["weak_share"], "weak_share_rel20": v["weak_share_rel20"],
-                     "map_max_N": v["map_max_N"], "weak_trend": v["weak_trend"],
+                     "weak_share_excess": v["weak_share_excess"], "weak_share_p90": v["weak_share_p90"],
+                     "map_max_N": v["map_max_N"], "weak_trend": v["weak_trend"], "weak_trends": v["weak_trends"],
+                     "peak_force": v["peak_force"], "reference_peak_force": v["reference_peak_force"],
                      "settle_broken": v["settle_broken"], "peeled_lift_at_90_m": v["peeled_lift_at_90_m"]}
     if "cone" in results:
         h["cone"] = {name: {"success_thetas": r["success_thetas"],
