@@ -46,6 +46,7 @@ from torchrl.envs.libs.dm_control import DMControlWrapper
 
 from velcro_rl.envs import spec as S
 from velcro_rl.envs.transforms import (
+    DEFAULT_FORCE_THRESHOLD,
     MACRO_STEPS,
     TACTILE_MASK,
     MacroActionTransform,
@@ -75,18 +76,6 @@ OBS_MODES = ("full", "no_force", "no_position")
 GEOMETRY_INDEX = "geometry_index"
 DEFAULT_DELTA = 0.06
 """Fallback primitive length (m; the authors' 6 cm) when the dm_control task exposes no ``delta``."""
-DEFAULT_FORCE_THRESHOLD = 5.0
-"""N, compared with the peak *net* fingertip force |F1 + F2| of a primitive (``force_measure="net"``).
-
-How it was chosen: "weak" should mean "less than it takes to break a single hook", so that a primitive that
-breaks hooks or pulls against attached strip always ends the macro-step, while moves of a slack strip (the
-tactile void: the only load is the 20 g handle and the loose strip, well under 1 N) repeat. One hook of the
-simulator's default model breaks at hook_stiffness x hook_break_length = 400 N/m x 1 cm = 4 N (the authors'
-model: 600 N/m x 4.5 cm = 27 N); 5 N sits just above one hook and far below a peeling pull (a probe of the
-in-progress simulator measured ~130 N net while 24 hooks broke in one upward primitive). Re-check with
-``benchmarks/collection.py --force-stats`` (quantiles of the per-primitive peak force under a random policy)
-whenever the simulator's stiffnesses change; with ``force_measure="finger"`` the threshold must exceed the grip
-force (40 N per pad by default), otherwise no primitive is ever weak."""
 NORM_SEED_OFFSET = 1_000_003
 """The statistics rollout uses its own env seeded ``cfg.seed + NORM_SEED_OFFSET``, so estimating them does
 not change the training env's episodes."""

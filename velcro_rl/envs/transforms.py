@@ -46,6 +46,7 @@ __all__ = [
     "TACTILE_MASK",
     "MACRO_STEPS",
     "STOP_RULES",
+    "DEFAULT_FORCE_THRESHOLD",
     "FORCE_MEASURES",
     "MacroActionTransform",
     "MaskedObservationNorm",
@@ -57,6 +58,21 @@ TACTILE_MASK = "tactile_mask"
 MACRO_STEPS = "macro_steps"
 """int64 [1]: number of primitives k executed by the last decision (0 right after reset)."""
 STOP_RULES = ("force", "displacement")
+DEFAULT_FORCE_THRESHOLD = 15.0
+"""N, compared with the peak *net* fingertip force |F1 + F2| of a primitive (``force_measure="net"``).
+
+How it was chosen: from the simulator's own tactile-void map (``benchmarks/fidelity.py --only void``, simulator
+at commit c658892, flat strip, straight pulls at angles theta after pre-peeling a fraction eta): every pull
+of the fully attached strip (eta = 0, all 13 angles) peaks at 26 N or more, while once part of the strip is
+peeled (eta >= 0.1) the moves that only take up slack (theta <= 75 deg) peak at 1-10.3 N and real pulls reach
+10-110 N. 15 N sits in the gap between those slack moves and the weakest pull of an attached strip
+(geometric mean of 10.3 and 26 N ~ 16 N), so macro-steps run through the void and stop on resistance.
+Under a uniform random policy on case1 (300 primitives, seed 0; random play seldom peels, so it rarely
+reaches the void) 17 % of primitives are then weak and tau = 8 macro-steps average 1.2 primitives (60
+decisions); the first candidate, 5 N (a bit above one hook's 4 N break force), left 6 % weak and
+macro-steps of exactly 1.0 primitive, i.e. a multi-step agent that silently acts as a single-step one. Re-check with ``benchmarks/collection.py --force-stats`` and the void map whenever the
+simulator's stiffnesses or grip change. With ``force_measure="finger"`` the threshold must exceed the grip
+force (60 N per pad at c658892), otherwise no primitive is ever weak."""
 FORCE_MEASURES = ("net", "finger")
 
 _F1 = slice(0, 3)
@@ -93,7 +109,7 @@ class MacroActionTransform(Transform):
         self,
         tau: int = 8,
         stop_rule: str = "force",
-        force_threshold: float = 5.0,
+        force_threshold: float = DEFAULT_FORCE_THRESHOLD,
         displacement_fraction: float = 0.7,
         delta: float = 0.06,
         force_measure: str = "net",
