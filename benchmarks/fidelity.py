@@ -24,9 +24,9 @@ Sections (``--only`` selects a comma-separated subset; all by default):
   success, lost hold, divergence or ``max_actions`` primitives, on a flat table and on cylinders of radius
   0.6, 0.9, 1.2 m (untilted, so theta is measured against the strip's tangent and normal at the handle);
   ``cone.png`` = cross sections with the gripper paths, green = success, red = failure.
-* ``ambiguity``: from pre-peeled states (eta = 0.2, 0.5, 0.8), the peak net force of "peeling" pulls
+* ``ambiguity``: from pre-peeled states (eta = 0, 0.2, 0.5, 0.8), the peak net force of "peeling" pulls
   (theta = 30, 45, 60, 90) against "wrong" pulls (sideways +-y, down -z, along the surface over the
-  strip theta = 0, back along the surface theta = 180), ``--ambiguity-primitives`` primitives each from the
+  strip theta = 0, back along the surface theta = 180), ``--ambiguity-primitives`` (3) primitives each from the
   same fresh state; medians and maxima of both distributions (and hooks broken). The paper: pulling a wrong
   way feels much like peeling.
 
@@ -450,6 +450,10 @@ def run_ambiguity(args, out: Path) -> dict:
                 "median_broken": float(np.median(b)), "max_broken": int(b.max())}
 
     summary = {"peel": dist("peel"), "wrong": dist("wrong")}
+    # Peeling pulls that actually broke hooks (the others moved through slack: no strip feedback at all).
+    peeling = [r for r in rows if r["kind"] == "peel" and r["broken"] > 0]
+    summary["peel_breaking"] = {"n": len(peeling),
+                                "median_N": float(np.median([r["peak_force"] for r in peeling])) if peeling else None}
     summary["wrong_over_peel_median"] = (summary["wrong"]["median_N"] / summary["peel"]["median_N"]
                                          if summary["peel"]["median_N"] and summary["wrong"]["median_N"] is not None
                                          else None)
@@ -467,6 +471,8 @@ def run_ambiguity(args, out: Path) -> dict:
             continue
         print(f"{kind:5s}: median {s['median_N']:.1f} N, max {s['max_N']:.1f} N, min {s['min_N']:.1f} N, "
               f"median hooks broken {s['median_broken']:.0f}")
+    pb = summary["peel_breaking"]
+    print(f"peel pulls that broke hooks: {pb['n']}, median {pb['median_N']} N")
     ratio = summary["wrong_over_peel_median"]
     print(f"wrong/peel median force ratio = {ratio:.2f}" if ratio is not None else "wrong/peel ratio: -")
     return {"rows": rows, "summary": summary, "etas": list(args.ambiguity_etas),
@@ -493,8 +499,8 @@ def parse_args(argv=None):
     p.add_argument("--void-primitives", type=int, default=3)
     p.add_argument("--weak-threshold", type=float, default=5.0, help="N, weak = peak net force under it [5]")
     p.add_argument("--cone-radii", default="0.6,0.9,1.2")
-    p.add_argument("--ambiguity-etas", default="0.2,0.5,0.8")
-    p.add_argument("--ambiguity-primitives", type=int, default=2)
+    p.add_argument("--ambiguity-etas", default="0,0.2,0.5,0.8")
+    p.add_argument("--ambiguity-primitives", type=int, default=3)
     p.add_argument("--ambiguity-pulls", default="all", help="comma-separated pull names, or all")
     args = p.parse_args(argv)
     if args.quick:
@@ -546,7 +552,9 @@ def headline(results: dict) -> dict:
                           "wrong_median_N": s["wrong"]["median_N"], "wrong_max_N": s["wrong"]["max_N"],
                           "wrong_over_peel_median": s["wrong_over_peel_median"],
                           "peel_median_broken": s["peel"]["median_broken"],
-                          "wrong_median_broken": s["wrong"]["median_broken"]}
+                          "wrong_median_broken": s["wrong"]["median_broken"],
+                          "peel_breaking_n": s["peel_breaking"]["n"],
+                          "peel_breaking_median_N": s["peel_breaking"]["median_N"]}
     return h
 
 
