@@ -12,8 +12,9 @@ Sections (``--only`` selects a comma-separated subset; all by default):
   angles theta (``_common`` module docstring: 0 = along the surface over the strip, 90 = straight up, 180 =
   along the surface away from it), one still primitive (settle, gives the rest force) then a straight pull
   of ``--void-primitives`` primitives; the map holds the peak net fingertip force |f1 + f2| over the pull.
-  A direction is "weak" when that peak is under ``--weak-threshold`` N (default 5 N, the default
-  force_threshold of the multi-step transform's stop rule) -- also reported against 20 % of the map's
+  A direction is "weak" when that peak is under ``--weak-threshold`` N (default: the multi-step stop
+  rule's ``DEFAULT_FORCE_THRESHOLD`` in velcro_rl/envs/transforms.py, read from the source; a table also
+  gives 5, 10, 15, 20 N) -- also reported against 20 % of the map's
   maximum, as the peak above a reference pull with every hook detached (``peak - ref < threshold``: what
   the handle alone feels -- weight, the foot sliding on or leaving the table -- is not strip feedback),
   and with the 90th percentile of the pull's samples instead of the peak (robust to single-sample
@@ -59,6 +60,7 @@ import _common  # noqa: E402
 from _common import emit_json, machine_info, net_force, pre_peel, primitive, pull_direction, straight_pull  # noqa: E402
 
 SECTIONS = ("baselines", "void", "cone", "ambiguity")
+THRESHOLD_SWEEP = (5.0, 10.0, 15.0, 20.0)
 BIN_LABELS = ("0-20", "20-40", "40-60", "60-80", "80-100")
 OUTCOMES = ("success", "lost_hold", "time_limit", "diverged", "grasp_failed")
 
@@ -265,6 +267,16 @@ def run_void(args, out: Path) -> dict:
               f"{100 * weak_p90[i]:7.0f}%")
     print("trend (Spearman rho of the weak share against eta, last - first): " +
           ", ".join(f"{k} rho {t['spearman']} change {t['change']}" for k, t in trends.items()))
+    sweep = {}
+    for thr in THRESHOLD_SWEEP:
+        sweep[f"{thr:g}"] = {"peak": (peak < thr).mean(1), "p90": (p90 < thr).mean(1),
+                             "peak_minus_ref": (peak - ref_peak[None, :] < thr).mean(1)}
+    print("weak share (%) per eta at other thresholds, peak / p90 / peak-ref:")
+    print("eta  " + " ".join(f"{f'<{thr:g} N':>14s}" for thr in THRESHOLD_SWEEP))
+    for i, eta in enumerate(etas):
+        print(f"{eta:.1f}  " + " ".join(
+            f"{100 * sweep[f'{t:g}']['peak'][i]:4.0f}/{100 * sweep[f'{t:g}']['p90'][i]:3.0f}/"
+            f"{100 * sweep[f'{t:g}']['peak_minus_ref'][i]:3.0f}".rjust(14) for t in THRESHOLD_SWEEP))
     print("p90 of the net force over the pull's samples (N), robust to single-sample spikes:")
     for i, eta in enumerate(etas):
         print(f"{eta:.1f}  " + " ".join(f"{v:6.1f}" for v in p90[i]))
@@ -272,11 +284,12 @@ def run_void(args, out: Path) -> dict:
     print("hooks broken during each pull:")
     for i, eta in enumerate(etas):
         print(f"{eta:.1f}  " + " ".join(f"{v:6d}" for v in broken[i]))
-    _plot_void(etas, thetas, peak, args.weak_threshold, out / "void_map.png")
+    _plot_void(etas, thetas, {"peak": peak, "p90": p90}, args.weak_threshold, out / "void_map.png")
     return {"etas": list(etas), "thetas": list(thetas), "peak_force": peak, "hooks_broken": broken,
             "held": held, "rest_force": rest_force, "settle_broken": settle_broken, "peeled_lift_at_90_m": lift,
             "weak_threshold_N": args.weak_threshold, "weak_share": weak_abs, "weak_share_rel20": weak_rel,
             "weak_share_excess": weak_excess, "weak_share_p90": weak_p90, "p90_force": p90,
+            "weak_share_by_threshold": sweep,
             "reference_peak_force": ref_peak, "reference_p90_force": ref_p90,
             "map_max_N": finite_max, "weak_trend": trend, "weak_trends": trends, "primitives": args.void_primitives}
 
@@ -293,23 +306,25 @@ def _trend(x, y) -> dict:
             "grows": bool(change > 0 and (rho is None or rho > 0))}
 
 
-def _plot_void(etas, thetas, peak, threshold, path: Path) -> None:
+def _plot_void(etas, thetas, maps, threshold, path: Path) -> None:
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    im = ax.imshow(peak, origin="lower", aspect="auto", cmap="Greys",
-                   extent=(thetas[0] - 7.5, thetas[-1] + 7.5, -0.5, len(etas) - 0.5))
-    ax.set_yticks(range(len(etas)), [f"{e:.1f}" for e in etas])
-    ax.set_xticks(thetas)
-    ax.set_xlabel("theta (deg): 0 = along the surface over the strip, 90 = up, 180 = back along the surface")
-    ax.set_ylabel("pre-peeled fraction eta")
-    for i in range(len(etas)):
-        for j, t in enumerate(thetas):
-            v = peak[i, j]
-            weak = v < threshold
-            ax.text(t, i, f"{v:.0f}", ha="center", va="center", fontsize=6,
-                    color="red" if weak else ("white" if v > 0.5 * np.nanmax(peak) else "black"))
-    fig.colorbar(im, ax=ax, label="peak |f1+f2| (N)")
-    ax.set_title(f"tactile void (red numbers: under {threshold:g} N)")
+    fig, axes = plt.subplots(1, len(maps), figsize=(8 * len(maps), 4.5), squeeze=False)
+    half = 0.5 * (thetas[1] - thetas[0]) if len(thetas) > 1 else 7.5
+    for ax, (label, values) in zip(axes[0], maps.items()):
+        im = ax.imshow(values, origin="lower", aspect="auto", cmap="Greys",
+                       extent=(thetas[0] - half, thetas[-1] + half, -0.5, len(etas) - 0.5))
+        ax.set_yticks(range(len(etas)), [f"{e:.1f}" for e in etas])
+        ax.set_xticks(thetas)
+        ax.set_xlabel("theta (deg): 0 = along the surface over the strip, 90 = up, 180 = back along the surface",
+                      fontsize=8)
+        ax.set_ylabel("pre-peeled fraction eta")
+        for i in range(len(etas)):
+            for j, t in enumerate(thetas):
+                v = values[i, j]
+                ax.text(t, i, f"{v:.0f}", ha="center", va="center", fontsize=6,
+                        color="red" if v < threshold else ("white" if v > 0.5 * np.nanmax(values) else "black"))
+        fig.colorbar(im, ax=ax, label=f"{label} |f1+f2| (N)")
+        ax.set_title(f"tactile void, {label} net force over the pull (red: under {threshold:g} N)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -480,6 +495,22 @@ def run_ambiguity(args, out: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- main
+def stop_rule_threshold(default: float = 15.0) -> float:
+    """``DEFAULT_FORCE_THRESHOLD`` of velcro_rl/envs/transforms.py (the multi-step stop rule), read from
+    the source without importing it (it imports torch)."""
+    import ast
+
+    try:
+        tree = ast.parse((_common.REPO / "velcro_rl" / "envs" / "transforms.py").read_text())
+        for node in tree.body:
+            if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "DEFAULT_FORCE_THRESHOLD"
+                                                    for t in node.targets):
+                return float(ast.literal_eval(node.value))
+    except (OSError, SyntaxError, ValueError):
+        pass
+    return default
+
+
 def _floats(text: str) -> list[float]:
     return [float(v) for v in text.split(",") if v.strip()]
 
@@ -497,7 +528,8 @@ def parse_args(argv=None):
     p.add_argument("--thetas", default=",".join(str(t) for t in range(0, 181, 15)), help="deg, void and cone")
     p.add_argument("--void-etas", default=",".join(f"{e / 10:.1f}" for e in range(10)))
     p.add_argument("--void-primitives", type=int, default=3)
-    p.add_argument("--weak-threshold", type=float, default=5.0, help="N, weak = peak net force under it [5]")
+    p.add_argument("--weak-threshold", type=float, default=None,
+                   help="N, weak = peak net force under it [the multi-step stop rule's DEFAULT_FORCE_THRESHOLD]")
     p.add_argument("--cone-radii", default="0.6,0.9,1.2")
     p.add_argument("--ambiguity-etas", default="0,0.2,0.5,0.8")
     p.add_argument("--ambiguity-primitives", type=int, default=3)
@@ -514,6 +546,8 @@ def parse_args(argv=None):
         args.ambiguity_etas = "0.5"
         args.ambiguity_primitives = 1
         args.ambiguity_pulls = "theta45,side+y"
+    if args.weak_threshold is None:
+        args.weak_threshold = stop_rule_threshold()
     args.only = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = set(args.only) - set(SECTIONS)
     if unknown:
@@ -540,6 +574,7 @@ def headline(results: dict) -> dict:
                      "weak_share_excess": v["weak_share_excess"], "weak_share_p90": v["weak_share_p90"],
                      "map_max_N": v["map_max_N"], "weak_trend": v["weak_trend"], "weak_trends": v["weak_trends"],
                      "peak_force": v["peak_force"], "reference_peak_force": v["reference_peak_force"],
+                     "weak_share_by_threshold": v["weak_share_by_threshold"],
                      "settle_broken": v["settle_broken"], "peeled_lift_at_90_m": v["peeled_lift_at_90_m"]}
     if "cone" in results:
         h["cone"] = {name: {"success_thetas": r["success_thetas"],
