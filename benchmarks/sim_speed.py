@@ -22,6 +22,10 @@ For each test case (its fixed test geometries, in order, one env for all of them
   physics' ``_mujoco_step`` and the strip's ``step`` wrapped on the instance), and the median cost of one
   strip solve (``strip_solve_ms``) and the shares of the action's time in MuJoCo steps and strip solves.
 
+Wall times on a shared, loaded machine overstate the cost; ``action_cpu_ms`` / ``episode_cpu_s`` /
+``mj_step_cpu_us`` give the process CPU time of the same calls (the episode's reset scaled by the
+actions' CPU/wall ratio), and the 1-minute load average is recorded.
+
 Targets (printed next to the figures): <= 20 ms per action (aim 5 ms), <= 4 s per 200-action episode.
 The LAST stdout line is one JSON object.
 
@@ -88,7 +92,7 @@ def measure_case(case: int, args) -> dict:
     params = env.task.params
     rng = np.random.default_rng(args.seed)
 
-    repeat_medians, all_actions, resets, episodes, terminal = [], [], [], 0, []
+    repeat_medians, all_actions, resets, episodes, terminal, cpu_actions = [], [], [], 0, [], []
     for _ in range(args.repeats):
         actions = []
         t0 = time.perf_counter()
@@ -97,11 +101,14 @@ def measure_case(case: int, args) -> dict:
         episodes += 1
         while len(actions) < args.actions:
             a = int(rng.integers(6))
+            c0 = time.process_time()
             t0 = time.perf_counter()
             ts = env.step(a)
             elapsed = time.perf_counter() - t0
+            cpu = time.process_time() - c0
             if not ts.last():
                 actions.append(elapsed)  # full-length actions only (a lost hold cuts the move short)
+                cpu_actions.append(cpu)
             else:
                 terminal.append(elapsed)
             if ts.last():
@@ -165,11 +172,14 @@ def measure_case(case: int, args) -> dict:
     for _ in range(5):
         mujoco.mj_step(m, d)
     step_times = []
+    step_cpu = []
     for _ in range(args.mj_repeats):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         for _ in range(args.mj_steps):
             mujoco.mj_step(m, d)
         step_times.append((time.perf_counter() - t0) / args.mj_steps)
+        step_cpu.append((time.process_time() - c0) / args.mj_steps)
     env.close()
 
     action_ms = 1000 * float(np.median(all_actions))
@@ -180,6 +190,10 @@ def measure_case(case: int, args) -> dict:
         "reset_s": reset_s,
         "action_ms": action_ms,
         "action_ms_p90": 1000 * float(np.percentile(all_actions, 90)),
+        "action_cpu_ms": 1000 * float(np.median(cpu_actions)),
+        "episode_cpu_s": reset_s * (np.median(cpu_actions) / np.median(all_actions)) + params.max_actions
+        * float(np.median(cpu_actions)),
+        "mj_step_cpu_us": 1e6 * float(np.median(step_cpu)),
         "action_ms_median_of_repeats": 1000 * float(np.median(repeat_medians)),
         "actions_measured": len(all_actions),
         "terminal_actions_excluded": len(terminal),
@@ -241,9 +255,12 @@ def main(argv=None) -> dict:
         print(f"  reset (geometry+grasp) {1000 * r['reset_s']:8.1f} ms")
         print(f"  per action             {r['action_ms']:8.2f} ms  (p90 {r['action_ms_p90']:.2f})   "
               f"target <= {TARGET_ACTION_MS:g} ms, aim {AIM_ACTION_MS:g} ms: {ok_a}")
+        print(f"  per action, CPU time   {r['action_cpu_ms']:8.2f} ms  (process CPU time: what the action costs "
+              f"without the other processes sharing the core; 200-action episode {r['episode_cpu_s']:.2f} s)")
         print(f"  per {r['max_actions']}-action episode {r['episode_s']:8.2f} s   ({r['episode_s_formula']})   "
               f"target <= {TARGET_EPISODE_S:g} s: {ok_e}")
-        print(f"  mj_step alone          {r['mj_step_us']:8.1f} us   (nv {r['nv']}, dt {1000 * r['timestep_s']:.3f} ms)")
+        print(f"  mj_step alone          {r['mj_step_us']:8.1f} us   (CPU {r['mj_step_cpu_us']:.1f} us; nv {r['nv']}, "
+              f"dt {1000 * r['timestep_s']:.3f} ms)")
         print(f"  MuJoCo steps / action  {r['mujoco_steps_per_action']:8.1f}   "
               f"(nominal {r['mujoco_steps_per_action_nominal']})")
         solve = f"{r['strip_solve_ms']:.3f}" if r["strip_solve_ms"] is not None else "-"
