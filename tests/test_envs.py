@@ -218,8 +218,10 @@ def test_open_loop_keeps_one_upward_direction_per_episode():
 
 
 def test_geom_greedy_pulls_between_normal_and_tangent():
-    timestep = dm_env.restart({spec.BOUNDARY_NORMAL: np.array([0.0, 0.0, 1.0]),
-                               spec.BOUNDARY_DIRECTION: np.array([0.0, -1.0, 0.0])})
+    tilted = np.array([0.0, -math.sin(0.5), math.cos(0.5)])  # normal tilted toward -y
+    timestep = dm_env.restart({spec.BOUNDARY_NORMAL: tilted, spec.BOUNDARY_DIRECTION: np.array([1.0, 0.0, 0.0])})
     policy = GeomGreedy(normal_weight=0.5)
-    np.testing.assert_allclose(policy.pull_direction(timestep.observation), np.array([0, -2, 1]) / math.sqrt(5))
-    assert policy(timestep) == 3  # -y is the best aligned primitive
+    expected = 0.5 * tilted + np.array([1.0, 0.0, 0.0])
+    np.testing.assert_allclose(policy.pull_direction(timestep.observation), expected / np.linalg.norm(expected))
+    assert policy(timestep) == 4  # +x is best aligned but does not lift (x . n = 0): +z does
+    assert GeomGreedy(normal_weight=0.5, min_lift=-1.0)(timestep) == 0

@@ -18,16 +18,21 @@ def best_aligned_action(direction: np.ndarray) -> int:
 class GeomGreedy:
     """Pull between the surface tangent and the boundary normal, from the true peeling boundary.
 
-    Needs ``privileged=True`` observations. The pull direction is ``normalize(n + b)``: ``n`` the
-    outward normal at the peeling boundary, ``b`` the tangent toward the part still attached (a
-    135 degree peel); the action is the primitive best aligned with it.
+    Needs ``privileged=True`` observations. The pull direction is ``normalize(w n + b)``: ``n`` the
+    outward normal at the peeling boundary, ``b`` the tangent toward the part still attached
+    (``w = 1`` is a 135 degree peel); the action is the primitive best aligned with it among those
+    that lift off the surface (``a . n >= min_lift``): with only six axes to choose from, the best
+    aligned one can otherwise point slightly into the surface on a tilted strip, which shears the
+    strip instead of peeling it. If no primitive lifts enough, the one most along ``n`` is taken.
 
     Args:
-      normal_weight: weight of the normal against the tangent (1 gives the 135 degree pull).
+      normal_weight: weight ``w`` of the normal against the tangent.
+      min_lift: smallest normal component a chosen primitive must have.
     """
 
-    def __init__(self, normal_weight: float = 1.0):
+    def __init__(self, normal_weight: float = 1.0, min_lift: float = 0.2):
         self.normal_weight = float(normal_weight)
+        self.min_lift = float(min_lift)
 
     def pull_direction(self, observation) -> np.ndarray:
         try:
@@ -39,7 +44,12 @@ class GeomGreedy:
         return direction / np.linalg.norm(direction)
 
     def __call__(self, timestep: dm_env.TimeStep) -> int:
-        return best_aligned_action(self.pull_direction(timestep.observation))
+        direction = self.pull_direction(timestep.observation)
+        normal = np.asarray(timestep.observation[spec.BOUNDARY_NORMAL])
+        lift = _DIRECTIONS @ normal
+        if not (lift >= self.min_lift).any():
+            return int(np.argmax(lift))
+        return int(np.argmax(np.where(lift >= self.min_lift, _DIRECTIONS @ direction, -np.inf)))
 
 
 class OpenLoop:

@@ -51,7 +51,7 @@ class ModelParams:
     surface_stiffness: float = 2.0e4
     strip_drag: float = 0.01
     handle_mass: float = 0.1
-    tab_half_size: tuple[float, float, float] = (0.015, 0.003, 0.02)
+    tab_half_size: tuple[float, float, float] = (0.02, 0.003, 0.025)
     gripper_mass: float = 1.0
     gripper_kp: float = 2.0e4
     gripper_kv: float = 300.0
@@ -62,7 +62,7 @@ class ModelParams:
     finger_damping: float = 20.0
     contact_solref: tuple[float, float] = (0.01, 1.0)
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
-    grip_force: float = 60.0
+    grip_force: float = 100.0
     pad_friction: float = 1.2
     noslip_iterations: int = 3
     timestep: float = 0.5 / 105
@@ -256,7 +256,7 @@ def grasp_point(geometry: Geometry, params: ModelParams) -> tuple[np.ndarray, np
     """World position where the gripper holds the tab, and the palm's orientation."""
     position, quat = handle_frame(geometry, params)
     tz = params.tab_half_size[2]
-    return position + np.array([0.0, 0.0, 0.006 + 0.016]), quat
+    return position + np.array([0.0, 0.0, 0.006 + 0.021]), quat
 
 
 def _add_gripper(root: mjcf.RootElement, geometry: Geometry, params: ModelParams) -> None:
@@ -271,7 +271,7 @@ def _add_gripper(root: mjcf.RootElement, geometry: Geometry, params: ModelParams
     palm.add("geom", name="palm", type="box", size=(0.02, 0.03, 0.01), pos=(0, 0, 0.04), contype=0,
              conaffinity=0, mass=0, rgba=(0.3, 0.3, 0.3, 1))
     palm.add("site", name="grasp_site", size=(0.003,))
-    pad = (0.015, 0.004, 0.015)
+    pad = (0.02, 0.004, 0.02)
     gap = params.tab_half_size[1] + pad[1]
     for side, sign in (("left", 1.0), ("right", -1.0)):
         finger = palm.add("body", name=f"finger_{side}", pos=(0, sign * gap, 0), gravcomp=1)

@@ -161,7 +161,13 @@ class VelcroPhysics(engine.Physics):
     def begin_move(self, displacement: np.ndarray, nsteps: int) -> None:
         """Plans a quintic move of the gripper by ``displacement`` (m, world) over ``nsteps`` steps,
         starting from the gripper's current position."""
-        start = self.data.qpos[self._slide_qpos].copy()
+        # Moves chain from the last commanded position, as a position-controlled arm's do; after
+        # a reset, or if the gripper lags far behind (blocked), from where it actually is.
+        actual = self._raw_data.qpos[self._slide_qpos].copy()
+        if len(self._trajectory) and np.linalg.norm(self._trajectory[-1] - actual) < 0.02:
+            start = self._trajectory[-1].copy()
+        else:
+            start = actual
         tau = np.arange(1, nsteps + 1) / nsteps
         shape = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
         self._trajectory = start + shape[:, None] * np.asarray(displacement, float)[None, :]
