@@ -180,6 +180,20 @@ def measure_case(case: int, args) -> dict:
             mujoco.mj_step(m, d)
         step_times.append((time.perf_counter() - t0) / args.mj_steps)
         step_cpu.append((time.process_time() - c0) / args.mj_steps)
+    # Diagnostic: the same steps with noslip off (restored afterwards), and the contacts in this state.
+    noslip = int(m.opt.noslip_iterations)
+    no_noslip = []
+    if noslip:
+        m.opt.noslip_iterations = 0
+        try:
+            for _ in range(args.mj_repeats):
+                c0 = time.process_time()
+                for _ in range(args.mj_steps):
+                    mujoco.mj_step(m, d)
+                no_noslip.append((time.process_time() - c0) / args.mj_steps)
+        finally:
+            m.opt.noslip_iterations = noslip
+    ncon = int(d.ncon)
     env.close()
 
     action_ms = 1000 * float(np.median(all_actions))
@@ -194,6 +208,8 @@ def measure_case(case: int, args) -> dict:
         "episode_cpu_s": reset_s * (np.median(cpu_actions) / np.median(all_actions)) + params.max_actions
         * float(np.median(cpu_actions)),
         "mj_step_cpu_us": 1e6 * float(np.median(step_cpu)),
+        "mj_step_cpu_us_noslip_off": 1e6 * float(np.median(no_noslip)) if no_noslip else None,
+        "noslip_iterations": noslip, "ncon_in_timed_state": ncon,
         "action_ms_median_of_repeats": 1000 * float(np.median(repeat_medians)),
         "actions_measured": len(all_actions),
         "terminal_actions_excluded": len(terminal),
@@ -261,6 +277,9 @@ def main(argv=None) -> dict:
               f"target <= {TARGET_EPISODE_S:g} s: {ok_e}")
         print(f"  mj_step alone          {r['mj_step_us']:8.1f} us   (CPU {r['mj_step_cpu_us']:.1f} us; nv {r['nv']}, "
               f"dt {1000 * r['timestep_s']:.3f} ms)")
+        if r["mj_step_cpu_us_noslip_off"] is not None:
+            print(f"    same, noslip off     {r['mj_step_cpu_us_noslip_off']:8.1f} us CPU (noslip_iterations "
+                  f"{r['noslip_iterations']}; {r['ncon_in_timed_state']} contacts)")
         print(f"  MuJoCo steps / action  {r['mujoco_steps_per_action']:8.1f}   "
               f"(nominal {r['mujoco_steps_per_action_nominal']})")
         solve = f"{r['strip_solve_ms']:.3f}" if r["strip_solve_ms"] is not None else "-"
