@@ -62,6 +62,13 @@ def machine_info() -> dict:
         dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "velcro_rl"],
                                capture_output=True, text=True, timeout=10).stdout.strip()
         info["velcro_rl_dirty"] = bool(dirty)
+        if dirty:  # which uncommitted simulator state was measured
+            import hashlib
+
+            diff = subprocess.run(["git", "-C", str(REPO), "diff", "HEAD", "--", "velcro_rl"],
+                                  capture_output=True, timeout=10).stdout
+            info["velcro_rl_diff_sha1"] = hashlib.sha1(diff).hexdigest()[:12]
+            info["velcro_rl_dirty_files"] = dirty.splitlines()
     except Exception:  # pragma: no cover
         pass
     return info
