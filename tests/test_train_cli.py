@@ -168,3 +168,30 @@ def test_train_cli_rejects_bad_key(tmp_path):
         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=60,
     )
     assert proc.returncode != 0 and "optim.lrr" in proc.stderr
+
+
+def _has_simulator() -> bool:
+    try:
+        from velcro_rl.envs import load  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _has_simulator(), reason="velcro_rl.envs.load not available")
+@pytest.mark.timeout(180)
+def test_smoke_cli_real_simulator(tmp_path):
+    """experiment=smoke on the real simulator (tiny overrides), then its checkpoint on test case 1."""
+    run_dir = tmp_path / "run"
+    _, elapsed = _run(["-m", "velcro_rl.train", "experiment=smoke", "logger=csv", "train.total_frames=40",
+                       "eval.episodes=1", "checkpoint.every_frames=0", "train.progress=false",
+                       f"hydra.run.dir={run_dir}"], timeout=170)
+    assert elapsed < 60, f"real-simulator smoke run took {elapsed:.1f}s"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["counters"]["frames"] == 40 and summary["last_eval"]["episodes"] == 1
+    assert summary["counters"]["primitive_steps"] >= 40
+    out = tmp_path / "case1.json"
+    _run(["-m", "velcro_rl.evaluate", f"checkpoint={run_dir}", "case=1", "episodes=1", "progress=false",
+          f"output={out}", f"hydra.run.dir={tmp_path}"], timeout=170)
+    report = json.loads(out.read_text())
+    assert report["summary"]["episodes"] == 1 and report["episodes"][0]["geometry"]["kind"] == "flat"
