@@ -16,8 +16,8 @@ For each test case (its fixed test geometries, in order, one env for all of them
 * ``episode_s``: the cost of a full 200-action episode, computed explicitly as
   ``reset_s + max_actions * median action_ms`` (a random policy rarely survives 200 actions, so this is
   the estimate, not a measured episode);
-* ``mj_step_us``: ``mujoco.mj_step(model, data)`` alone, on a copy of a mid-episode state (the
-  strip coupling force frozen), median per call;
+* ``mj_step_us``: ``mujoco.mj_step(model, data)`` alone, on a copy of a holding state (reset, then one
+  +z primitive; the strip coupling force frozen), median per call; and with noslip off as a diagnostic;
 * ``mujoco_steps_per_action`` and ``strip_solves_per_action``: counted in one instrumented pass (the
   physics' ``_mujoco_step`` and the strip's ``step`` wrapped on the instance), and the median cost of one
   strip solve (``strip_solve_ms``) and the shares of the action's time in MuJoCo steps and strip solves.
@@ -166,7 +166,11 @@ def measure_case(case: int, args) -> dict:
         ph.__dict__.pop("_mujoco_step", None)
         ph.strip.__dict__.pop("step", None)
 
-    # mj_step alone on a copy of the current (mid-episode) state.
+    # mj_step alone on a copy of a holding state: a fresh episode's first geometry of the set after one
+    # +z primitive (tab in the fingers, foot just off the surface), not whatever state the random
+    # policy left (possibly after a lost hold, with no contacts at all).
+    env.reset()
+    env.step(4)
     m = ph.model.ptr
     d = copy.deepcopy(ph.data.ptr)
     for _ in range(5):
