@@ -46,7 +46,7 @@ class ModelParams:
     strip_mass: float = 0.04
     hook_stiffness: float = 400.0
     hook_break_length: float = 0.01
-    hook_shear_break_length: float = 0.03
+    hook_shear_break_length: float = 0.05
     link_stiffness: float = 5.0e3
     surface_stiffness: float = 2.0e4
     strip_drag: float = 0.01

@@ -46,7 +46,7 @@ class StripParams:
     link_stiffness: float = 2.0e4
     hook_stiffness: float = 400.0
     hook_break_length: float = 0.01
-    hook_shear_break_length: float = 0.03
+    hook_shear_break_length: float = 0.05
     surface_stiffness: float = 2.0e4
     node_mass: float = 0.04 / 216
     drag: float = 0.01
