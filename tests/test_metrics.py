@@ -52,3 +52,12 @@ def test_summary_without_successes_and_empty():
 def test_record_roundtrip():
     e = _ep(3, True, 10, 216, 1.0)
     assert EpisodeResult.from_dict({**e.to_dict(), "extra": 1}) == e
+
+
+def test_action_share():
+    a, b = _ep(0, True, 4, 216, 1.0), _ep(1, False, 2, 0, 0.0)
+    a.action_counts, b.action_counts = [0, 0, 0, 0, 4, 0], [2, 0, 0, 0, 0, 0]
+    s = summarize([a, b])
+    assert s["action_share"] == pytest.approx([1 / 3, 0, 0, 0, 2 / 3, 0])
+    assert flat_metrics(s)["eval/action_share_4"] == pytest.approx(2 / 3)
+    assert summarize([_ep(0, True, 1, 1, 1.0)])["action_share"] is None

@@ -43,6 +43,7 @@ class EpisodeResult:
         peeled: peeled fraction in ``[0, 1]`` at the end of the episode.
         decisions: agent decisions (macro-steps); equals ``finish_time`` for ``tau = 1``.
         diverged: the simulation diverged (counted as a failure).
+        action_counts: decisions per action index (``spec.ACTION_DIRECTIONS`` order), if known.
     """
 
     index: int
@@ -54,6 +55,7 @@ class EpisodeResult:
     peeled: float
     decisions: int = 0
     diverged: bool = False
+    action_counts: list[int] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -93,7 +95,8 @@ def summarize(results: Sequence[EpisodeResult], time_limit: int = 200) -> dict[s
         A JSON-ready dict: ``episodes``, ``eta`` (success rate), ``t_f`` (mean finish time over
         successes, ``None`` without successes), ``t_f_capped`` (failures counted as
         ``time_limit``), ``G`` and ``G_std`` (episodic return), ``lost_hold_rate``,
-        ``diverged_rate``, ``peeled_mean`` and ``peeled_hist`` (label -> share of episodes).
+        ``diverged_rate``, ``peeled_mean``, ``peeled_hist`` (label -> share of episodes) and
+        ``action_share`` (share of decisions per action index, ``None`` if not recorded).
     """
     n = len(results)
     successes = [r for r in results if r.success]
@@ -110,7 +113,17 @@ def summarize(results: Sequence[EpisodeResult], time_limit: int = 200) -> dict[s
         "diverged_rate": (sum(bool(r.diverged) for r in results) / n) if n else None,
         "peeled_mean": _mean(float(r.peeled) for r in results),
         "peeled_hist": dict(zip(PEELED_BIN_LABELS, hist)),
+        "action_share": _action_share(results),
     }
+
+
+def _action_share(results: Sequence[EpisodeResult]) -> list[float] | None:
+    """Share of all decisions given to each action (``None`` when no episode recorded them)."""
+    counts = [r.action_counts for r in results if r.action_counts]
+    if not counts:
+        return None
+    total = np.sum(np.asarray(counts, dtype=np.float64), axis=0)
+    return (total / max(1.0, total.sum())).tolist()
 
 
 def flat_metrics(summary: Mapping[str, Any], prefix: str = "eval/") -> dict[str, float]:
@@ -120,6 +133,9 @@ def flat_metrics(summary: Mapping[str, Any], prefix: str = "eval/") -> dict[str,
         if key == "peeled_hist":
             for label, share in value.items():
                 out[f"{prefix}peeled_{label.replace('-', '_')}"] = float(share)
+        elif key == "action_share":
+            for i, share in enumerate(value or []):
+                out[f"{prefix}action_share_{i}"] = float(share)
         elif value is not None and not (isinstance(value, float) and math.isnan(value)):
             out[f"{prefix}{key}"] = float(value)
     return out

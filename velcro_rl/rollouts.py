@@ -39,6 +39,11 @@ def record_from_rollout(td, index: int, geometry: Any) -> EpisodeResult:
     decisions = int(td.shape[-1])
     macro = nxt.get("macro_steps", None)
     finish = int(macro.sum().item()) if macro is not None else decisions
+    action = td.get("action", None)
+    counts = None
+    if action is not None:
+        idx = action.argmax(-1) if action.shape[-1] == S.NUM_ACTIONS else action.reshape(-1).long()
+        counts = torch.bincount(idx.reshape(-1), minlength=S.NUM_ACTIONS).tolist()
     return EpisodeResult(
         index=int(index),
         geometry=geometry_to_dict(geometry),
@@ -49,6 +54,7 @@ def record_from_rollout(td, index: int, geometry: Any) -> EpisodeResult:
         peeled=float(status[S.STATUS_PEELED]),
         decisions=decisions,
         diverged=bool(status[S.STATUS_DIVERGED] > 0.5),
+        action_counts=counts,
     )
 
 
@@ -152,8 +158,11 @@ def run_baseline_episodes(
             policy.reset()
         ts = env.reset()
         total, steps = 0.0, 0
+        counts = [0] * S.NUM_ACTIONS
         while not ts.last():
-            ts = env.step(policy(ts))
+            action = int(policy(ts))
+            counts[action] += 1
+            ts = env.step(action)
             total += float(ts.reward or 0.0)
             steps += 1
         status = np.asarray(ts.observation[S.STATUS], dtype=np.float64).reshape(-1)
@@ -168,6 +177,7 @@ def run_baseline_episodes(
                 peeled=float(status[S.STATUS_PEELED]),
                 decisions=steps,
                 diverged=bool(status[S.STATUS_DIVERGED] > 0.5),
+                action_counts=counts,
             )
         )
         if bar is not None:
