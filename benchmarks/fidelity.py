@@ -5,7 +5,8 @@ Sections (``--only`` selects a comma-separated subset; all by default):
 * ``baselines``: GeomGreedy (privileged) and OpenLoop(seed=0) on the first ``--episodes`` geometries of
   test cases 1, 2, 3: success rate eta, mean finish time t_f over successes (actions), mean return G
   (hooks broken), the 5-bin peeled-fraction histogram (fraction of episodes in 0-20, 20-40, 40-60, 60-80,
-  80-100 %), and the counts of each outcome; ``baselines.png`` = 100 %-stacked bars like the paper's.
+  80-100 %), and the counts of each outcome (an episode that runs past ``--episode-timeout`` wall seconds
+  is abandoned and counted as ``timeout``, with a warning); ``baselines.png`` = 100 %-stacked bars like the paper's.
   The paper: GeomGreedy 100 % on all cases; open loop 36 / 21 / 10 %.
 * ``void`` (paper Fig. 2, "tactile void"): on an untilted flat strip, for pre-peeled fractions eta =
   0, 0.1, ..., 0.9 (the first round(eta * 36) columns detached, see ``_common.pre_peel``) and pulling
@@ -44,8 +45,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -62,7 +65,7 @@ from _common import emit_json, machine_info, net_force, pre_peel, primitive, pul
 SECTIONS = ("baselines", "void", "cone", "ambiguity")
 THRESHOLD_SWEEP = (5.0, 10.0, 15.0, 20.0)
 BIN_LABELS = ("0-20", "20-40", "40-60", "60-80", "80-100")
-OUTCOMES = ("success", "lost_hold", "time_limit", "diverged", "grasp_failed")
+OUTCOMES = ("success", "lost_hold", "time_limit", "diverged", "grasp_failed", "timeout")
 
 
 def _tqdm(iterable=None, **kwargs):
@@ -80,6 +83,33 @@ def _histogram(fractions) -> list[float]:
         return [0.0] * 5
     bins = np.minimum((f * 5 + 1e-9).astype(int), 4)
     return (np.bincount(bins, minlength=5) / f.size).tolist()
+
+
+class EpisodeTimeout(Exception):
+    """Raised by the watchdog inside an episode that ran past ``--episode-timeout`` seconds of wall time."""
+
+
+class _Watchdog:
+    """``with _Watchdog(seconds):`` raises :class:`EpisodeTimeout` in the main thread once ``seconds`` of
+    wall time have passed (SIGALRM; a no-op where it is unavailable or ``seconds`` <= 0)."""
+
+    def __init__(self, seconds: float):
+        self.seconds = seconds if hasattr(signal, "setitimer") else 0
+
+    def _fire(self, signum, frame):
+        raise EpisodeTimeout(f"episode exceeded {self.seconds:g} s")
+
+    def __enter__(self):
+        if self.seconds > 0:
+            self._previous = signal.signal(signal.SIGALRM, self._fire)
+            signal.setitimer(signal.ITIMER_REAL, self.seconds)
+        return self
+
+    def __exit__(self, *exc):
+        if self.seconds > 0:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self._previous)
+        return False
 
 
 def _pyplot():
@@ -119,11 +149,23 @@ def run_baselines(args, out: Path) -> dict:
                     bar.update(1)
                     continue
                 ret, actions = 0.0, 0
-                while not ts.last():
-                    ts = env.step(policy(ts))
-                    ret += float(ts.reward or 0.0)
-                    actions += 1
-                outcome = spec.Outcome(env.task.outcome).name.lower()
+                try:
+                    with _Watchdog(args.episode_timeout):
+                        while not ts.last():
+                            ts = env.step(policy(ts))
+                            ret += float(ts.reward or 0.0)
+                            actions += 1
+                    outcome = spec.Outcome(env.task.outcome).name.lower()
+                except EpisodeTimeout:
+                    # Recorded, reported, and the benchmark goes on (the next reset rebuilds the state).
+                    outcome = "timeout"
+                    ph = env.physics
+                    row.update(timeout_detail={"actions": actions, "ncon": int(ph.data.ncon),
+                                               "nefc": int(ph.data.nefc), "peeled": float(ph.peeled_fraction()),
+                                               "gripper": ph.gripper_position().round(4).tolist()})
+                    print(f"\nWARNING: case {case} {name} episode {index} timed out after {actions} actions "
+                          f"({row['timeout_detail']}); geometry {env.task.geometry}", flush=True)
+                    ts = ts._replace(observation={spec.STATUS: np.array([0, 0, 0, ph.peeled_fraction()])})
                 row.update(outcome=outcome, actions=actions, ret=ret,
                            peeled=float(ts.observation[spec.STATUS][spec.STATUS_PEELED]),
                            wall_s=round(time.perf_counter() - start, 3), geometry=str(env.task.geometry))
@@ -150,14 +192,15 @@ def run_baselines(args, out: Path) -> dict:
     print("\n== baselines (paper: geom-greedy 100/100/100 %, t_f 49.5/52.7/61.8, G 216; "
           "open loop 36/21/10 %, t_f 144/160/173, G 79/51/29)")
     print(f"{'policy':12s} {'case':5s} {'n':>4s} {'eta':>6s} {'t_f':>6s} {'G':>6s}  hist % (0-20..80-100)"
-          f"          lost  limit  div  grasp")
+          f"          lost  limit  div  grasp  timeout")
     for name, per_case in summary.items():
         for case, s in per_case.items():
             t_f = f"{s['t_f']:.1f}" if s["t_f"] is not None else "-"
             hist = " ".join(f"{100 * h:4.0f}" for h in s["hist"])
             c = s["counts"]
             print(f"{name:12s} {case:5s} {s['episodes']:4d} {100 * s['eta']:5.0f}% {t_f:>6s} {s['G']:6.1f}  {hist}"
-                  f"   {c['lost_hold']:5d} {c['time_limit']:6d} {c['diverged']:4d} {c['grasp_failed']:6d}")
+                  f"   {c['lost_hold']:5d} {c['time_limit']:6d} {c['diverged']:4d} {c['grasp_failed']:6d}"
+                  f" {c['timeout']:8d}")
     _plot_baselines(summary, out / "baselines.png")
     return {"summary": summary, "episodes": rows}
 
@@ -523,6 +566,8 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     p.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated subset of {','.join(SECTIONS)}")
     p.add_argument("--cases", default="1,2,3")
+    p.add_argument("--episode-timeout", type=float, default=300.0,
+                   help="wall seconds after which a baseline episode is abandoned and counted as 'timeout' [300]")
     p.add_argument("--max-actions", type=int, default=None,
                    help="override the task's max_actions (baselines and cone) [task default]")
     p.add_argument("--thetas", default=",".join(str(t) for t in range(0, 181, 15)), help="deg, void and cone")
@@ -595,6 +640,8 @@ def headline(results: dict) -> dict:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if hasattr(signal, "SIGUSR1"):  # `kill -USR1 <pid>` prints every thread's Python stack to stderr
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     machine = machine_info()  # at the start: the commit being measured
