@@ -26,7 +26,8 @@ if [ ! -f "$STAMP" ]; then
   touch "$STAMP"
 fi
 
-export MUJOCO_GL="${MUJOCO_GL:-egl}"
+# MUJOCO_GL is left to the user: MUJOCO_GL=egl (software EGL via Mesa) segfaults when torch._dynamo
+# (triton) is imported after it in the same process; set it only for rendering jobs.
 export WANDB_MODE="${WANDB_MODE:-offline}"
 job="${1:-train}"
 shift || true
