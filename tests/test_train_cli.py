@@ -116,7 +116,8 @@ def smoke_run(tmp_path_factory):
 
 def test_smoke_cli(smoke_run):
     run_dir, proc, elapsed = smoke_run
-    assert elapsed < 60, f"smoke run took {elapsed:.1f}s"
+    # ~10-30 s here; the bound leaves room for a loaded shared machine
+    assert elapsed < 120, f"smoke run took {elapsed:.1f}s"
     last = json.loads(proc.stdout.strip().splitlines()[-1])
     assert last["frames"] == 200 and last["val_eta"] is not None
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -186,7 +187,7 @@ def test_smoke_cli_real_simulator(tmp_path):
     _, elapsed = _run(["-m", "velcro_rl.train", "experiment=smoke", "logger=csv", "train.total_frames=40",
                        "eval.episodes=1", "checkpoint.every_frames=0", "train.progress=false",
                        f"hydra.run.dir={run_dir}"], timeout=170)
-    assert elapsed < 60, f"real-simulator smoke run took {elapsed:.1f}s"
+    assert elapsed < 120, f"real-simulator smoke run took {elapsed:.1f}s"  # ~30-50 s here
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["counters"]["frames"] == 40 and summary["last_eval"]["episodes"] == 1
     assert summary["counters"]["primitive_steps"] >= 40
