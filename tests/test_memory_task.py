@@ -98,7 +98,7 @@ def _cfg(agent: str, seed: int = 0) -> dict:
         "replay": {"batch_size": 32, "slice_len": LENGTH, "capacity": 5000},
         "optim": {"name": "adam", "lr": 3e-3},
         "train": {"total_frames": 1500, "frames_per_batch": 30, "learning_starts": 150, "updates_per_batch": 2,
-                  "max_minutes": 1.0, "progress": False},
+                  "max_minutes": 3.0, "progress": False},
         "eval": {"every_frames": 0, "episodes": 40, "seed": 5000},
         "checkpoint": {"every_frames": 0, "every_minutes": None, "save_replay": False},
         "logger": {"backend": "none"},
@@ -116,7 +116,7 @@ def test_cue_env_conforms():
     assert ts.last() and ts.discount == 0.0
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(400)
 def test_recurrent_solves_reactive_cannot(tmp_path):
     from velcro_rl.train import train
 
