@@ -80,11 +80,14 @@ def test_sigkill_then_resume_continues_exactly(tmp_path):
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
 
-    ckpts = {e["frames"]: e for e in _events(run_dir) if e["event"] == "checkpoint"}
     latest = ck.latest_checkpoint(run_dir)
     state, _ = ck.load_checkpoint(run_dir)
     f_ckpt = state["counters"]["frames"]
-    assert latest.name == f"step_{f_ckpt:012d}" and f_ckpt in ckpts
+    assert latest.name == f"step_{f_ckpt:012d}"
+    # (the kill may land after the checkpoint was published but before its event line was written,
+    # so compare with the checkpoint's own record)
+    saved = {**{k: state["counters"][k] for k in ("frames", "episodes", "updates", "batches")},
+             "replay_size": state["replay_size"], "replay_staged": state["replay_staged"]}
     before = read_csv_scalars(run_dir / "logs")
     assert max(s for s, _ in before["train/epsilon"]) >= f_ckpt  # logs went on past the checkpoint
 
@@ -99,9 +102,9 @@ def test_sigkill_then_resume_continues_exactly(tmp_path):
     events = _events(run_dir)
     resume = [e for e in events if e["event"] == "resume"]
     assert len(resume) == 1
-    r, c = resume[0], ckpts[f_ckpt]
-    for key in ("frames", "episodes", "updates", "batches", "replay_size", "replay_staged"):
-        assert r[key] == c[key], (key, r, c)
+    r = resume[0]
+    for key, value in saved.items():
+        assert r[key] == value, (key, r, saved)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["counters"]["frames"] == total
     assert summary["counters"]["batches"] == total // FPB
