@@ -63,7 +63,7 @@ def truncate_csv_scalars(csv_dir: str | os.PathLike, max_step: int) -> int:
 
 
 def read_csv_scalars(csv_dir: str | os.PathLike) -> dict[str, list[tuple[int, float]]]:
-    """Read a CSVLogger run back: ``{metric name: [(step, value), ...]}``."""
+    """Read a CSVLogger run back: ``{metric name: [(step, value), ...]}`` (torn lines skipped)."""
     out: dict[str, list[tuple[int, float]]] = {}
     for path in Path(csv_dir).rglob("*.csv"):
         parts = path.parts
@@ -71,10 +71,15 @@ def read_csv_scalars(csv_dir: str | os.PathLike) -> dict[str, list[tuple[int, fl
             continue
         rel = Path(*parts[parts.index("scalars") + 1 :]).with_suffix("")
         rows = []
-        for line in path.read_text().splitlines():
-            if line.strip():
+        text = path.read_text()
+        lines = text.split("\n")
+        lines = lines[:-1]  # the last piece is "" or a line torn by a killed write
+        for line in lines:
+            try:
                 step, value = line.split(",", 1)
                 rows.append((int(float(step)), float(value)))
+            except ValueError:
+                continue  # malformed (torn) line
         out[rel.as_posix()] = rows
     return out
 
