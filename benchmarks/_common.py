@@ -102,8 +102,8 @@ def pre_peel(physics, columns: int) -> None:
 def primitive(physics, displacement, nsteps: int) -> dict:
     """One straight move of the gripper by ``displacement`` (m, world) over ``nsteps`` MuJoCo steps.
 
-    Returns the net fingertip force of each sample (``forces``), its peak and mean, hooks broken, and whether the hold and the
-    simulation survived.
+    Returns the net fingertip force of each sample (``forces``), its peak and mean, hooks broken, and
+    whether the hold and the simulation survived.
     """
     physics.begin_move(np.asarray(displacement, float), nsteps)
     physics.step(nsteps)

@@ -60,7 +60,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
-from _common import emit_json, machine_info, net_force, pre_peel, primitive, pull_direction, straight_pull  # noqa: E402
+from _common import emit_json, machine_info, pre_peel, primitive, pull_direction, straight_pull  # noqa: E402
 
 SECTIONS = ("baselines", "void", "cone", "ambiguity")
 THRESHOLD_SWEEP = (5.0, 10.0, 15.0, 20.0)
@@ -294,7 +294,8 @@ def run_void(args, out: Path) -> dict:
 
     print(f"\n== tactile void: peak |f1+f2| (N) over a {args.void_primitives}-primitive straight pull, "
           f"flat strip, rows eta, columns theta (deg)")
-    print("eta  " + " ".join(f"{t:6.0f}" for t in thetas) + "   weak<{:.0f}N  weak<20%max  rest N  settle-broken  lift@90 mm"
+    print("eta  " + " ".join(f"{t:6.0f}" for t in thetas)
+          + "   weak<{:.0f}N  weak<20%max  rest N  settle-broken  lift@90 mm"
           .format(args.weak_threshold))
     for i, eta in enumerate(etas):
         cells = " ".join(f"{v:6.1f}" for v in peak[i])
@@ -504,7 +505,8 @@ def run_ambiguity(args, out: Path) -> dict:
         if f.size == 0:
             return {"n": 0, "median_N": None, "max_N": None, "min_N": None, "median_broken": None, "max_broken": None}
         q = np.array([r["p90_force"] for r in rows if r["kind"] == kind])
-        return {"n": int(f.size), "median_N": float(np.median(f)), "median_p90_N": float(np.median(q)), "max_N": float(f.max()), "min_N": float(f.min()),
+        return {"n": int(f.size), "median_N": float(np.median(f)), "median_p90_N": float(np.median(q)),
+                "max_N": float(f.max()), "min_N": float(f.min()),
                 "median_broken": float(np.median(b)), "max_broken": int(b.max())}
 
     summary = {"peel": dist("peel"), "wrong": dist("wrong")}
