@@ -144,6 +144,8 @@ class Trainer:
         self.counters["train_seconds"] = 0.0
         self.counters["max_traj_id"] = -1
         self.last_eval: dict | None = None
+        self.stop_requested = False
+        """Set (e.g. by a SIGTERM handler) to stop after the current iteration, with a checkpoint."""
         self._built = False
 
     # ------------------------------------------------------------------ building
@@ -482,6 +484,10 @@ class Trainer:
                         bar.set_postfix(post)
                     if not self._budget_left():
                         break
+                    if self.stop_requested:
+                        interrupted = True
+                        log.warning("stop requested: writing a final checkpoint")
+                        break
                     if self._checkpoint_due():
                         self.save()
         except KeyboardInterrupt:
@@ -574,7 +580,7 @@ def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = ()) -> dict
     """Run one training job programmatically (no Hydra needed); returns its summary dict."""
     torch.set_num_threads(1)
     trainer = Trainer(cfg, run_dir=run_dir, loader=loader, overrides=overrides)
-    previous = _sigterm_as_interrupt()
+    previous = _sigterm_stops(trainer)
     try:
         return trainer.run()
     finally:
@@ -583,13 +589,15 @@ def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = ()) -> dict
             signal.signal(signal.SIGTERM, previous)
 
 
-def _sigterm_as_interrupt():
-    """SIGTERM (cluster pre-emption, ``kill``) -> KeyboardInterrupt, so the loop checkpoints first."""
+def _sigterm_stops(trainer: Trainer):
+    """SIGTERM (cluster pre-emption, ``kill``) asks the loop to stop after the current iteration,
+    write a final checkpoint and exit 0 (never interrupting a replay write or a checkpoint)."""
     if threading.current_thread() is not threading.main_thread():
         return None
 
     def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
+        log.warning("signal %d: stopping after this iteration", signum)
+        trainer.stop_requested = True
 
     return signal.signal(signal.SIGTERM, handler)
 
