@@ -225,3 +225,24 @@ def test_geom_greedy_pulls_between_normal_and_tangent():
     np.testing.assert_allclose(policy.pull_direction(timestep.observation), expected / np.linalg.norm(expected))
     assert policy(timestep) == 4  # +x is best aligned but does not lift (x . n = 0): +z does
     assert GeomGreedy(normal_weight=0.5, min_lift=-1.0)(timestep) == 0
+
+
+def test_strip_coupling_interval_matches_every_step_solving():
+    """Solving the strip every 7 MuJoCo steps (the default, with the linearised handle coupling and
+    its predictor) peels like solving it at every MuJoCo step (measured: 42 hooks and a median peak
+    force of 24.0 vs 24.2 N over these 24 pulls)."""
+    results = []
+    for interval in (1, 7):
+        env = load(Geometry("flat", euler=(0.3, -0.2, 0.5)), strip_interval=interval, max_actions=24)
+        timestep = env.reset()
+        broken, forces = 0.0, []
+        for k in range(24):
+            timestep = env.step([0, 4][k % 2])  # +x, +z alternately: a 135 degree peel
+            broken += timestep.reward
+            tactile = timestep.observation[spec.TACTILE]
+            forces.append(np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1).max())
+        results.append((broken, np.median(forces)))
+    (broken_1, force_1), (broken_7, force_7) = results
+    assert broken_1 >= 30
+    assert abs(broken_1 - broken_7) <= 6  # at most one column apart
+    assert force_7 == pytest.approx(force_1, rel=0.15)
