@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import mujoco
 import numpy as np
 from dm_control import mjcf
 
@@ -106,17 +107,11 @@ class ModelParams:
         return s, y
 
 
-def node_name(column: int, row: int) -> str:
-    return f"node_{column}_{row}"
-
-
 def frame_quat(x_axis: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
     """MuJoCo quaternion (w, x, y, z) of the frame with the given x and z axes (y = z cross x)."""
     y_axis = np.cross(z_axis, x_axis)
     mat = np.stack([x_axis, y_axis, z_axis], axis=1)
     quat = np.empty(4)
-    import mujoco  # local import keeps this module importable without mujoco for docs tools
-
     mujoco.mju_mat2Quat(quat, mat.reshape(-1))
     return quat
 
@@ -255,7 +250,6 @@ def handle_foot_pose(geometry: Geometry, params: ModelParams) -> tuple[np.ndarra
 def grasp_point(geometry: Geometry, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
     """World position where the gripper holds the tab, and the palm's orientation."""
     position, quat = handle_frame(geometry, params)
-    tz = params.tab_half_size[2]
     return position + np.array([0.0, 0.0, 0.006 + 0.021]), quat
 
 
@@ -302,8 +296,6 @@ def _add_gripper(root: mjcf.RootElement, geometry: Geometry, params: ModelParams
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    import mujoco
-
     mat = np.empty(9)
     mujoco.mju_quat2Mat(mat, np.asarray(quat, float))
     return mat.reshape(3, 3)

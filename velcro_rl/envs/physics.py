@@ -22,8 +22,9 @@ class VelcroPhysics(engine.Physics):
     strip, the surface, the handle and the gripper in place (no recompilation).
 
     Stepping: :meth:`begin_move` plans a quintic move of the gripper; each call of :meth:`step`
-    then advances MuJoCo by ``nstep`` steps along that plan. Every ``substeps`` MuJoCo steps the
-    strip is solved once, hooks past their break length break, and a tactile sample is recorded.
+    then advances MuJoCo by ``nstep`` steps along that plan. Every ``strip_interval`` MuJoCo steps
+    the strip is solved once and hooks past their strength break; every ``substeps`` MuJoCo steps a
+    tactile sample is recorded. Between strip steps the handle feels the strip's linearised wrench.
     """
 
     # ------------------------------------------------------------------ construction
@@ -176,7 +177,7 @@ class VelcroPhysics(engine.Physics):
         self._hooks_broken_total = 0
 
     def step(self, nstep: int = 1) -> None:
-        """Advances ``nstep`` MuJoCo steps along the planned move (the strip every ``substeps``).
+        """Advances ``nstep`` MuJoCo steps along the planned move (the strip every ``strip_interval``).
 
         Never raises on divergence: it sets :attr:`diverged` and stops, so the task can end the
         episode with a flag. It also stops once the tab has left the fingers.

@@ -7,7 +7,7 @@ import math
 
 from dm_control.rl import control
 
-from velcro_rl.envs.geometry import CASE_DISTRIBUTIONS, Geometry, GeometryDistribution
+from velcro_rl.envs.geometry import CASE_DISTRIBUTIONS, GeometryDistribution
 from velcro_rl.envs.model import ModelParams
 from velcro_rl.envs.task import GeometrySource, TaskParams, make_environment
 
