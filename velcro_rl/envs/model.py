@@ -24,6 +24,7 @@ import numpy as np
 from dm_control import mjcf
 
 from velcro_rl.envs.geometry import Geometry
+from velcro_rl.envs.strip import StripParams
 
 # Collision bitmasks: pads touch the tab (and each other); only the handle's foot touches the table.
 _FOOT_BIT = 1
@@ -83,10 +84,8 @@ class ModelParams:
         if self.timestep > 0.02:
             raise ValueError(f"ModelParams.timestep must be at most 0.02 s (contacts, servos), got {self.timestep}")
 
-    def strip_params(self):
-        """The strip integrator's parameters (velcro_rl.envs.strip.StripParams)."""
-        from velcro_rl.envs.strip import StripParams
-
+    def strip_params(self) -> StripParams:
+        """The strip integrator's parameters."""
         return StripParams(link_stiffness=self.link_stiffness, hook_stiffness=self.hook_stiffness,
                            hook_break_length=self.hook_break_length,
                            hook_shear_break_length=self.hook_shear_break_length, surface_stiffness=self.surface_stiffness,

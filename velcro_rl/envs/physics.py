@@ -78,6 +78,8 @@ class VelcroPhysics(engine.Physics):
         self._grasp_site = m.site("grasp_site").id
         self._pads = np.array([m.geom(f"pad_{s}").id for s in ("left", "right")])
         self._fingertips = np.array([m.site(f"fingertip_{s}").id for s in ("left", "right")])
+        self._pad_side = np.full(m.ngeom, -1)  # geom id -> 0 (left pad), 1 (right pad), -1 (other)
+        self._pad_side[self._pads] = (0, 1)
         self._table_geoms = {"box": m.geom("table_box").id, "cylinder": m.geom("table_cylinder").id}
         self.strip: Strip | None = None
         self._trajectory = np.zeros((0, 3))
@@ -317,9 +319,7 @@ class VelcroPhysics(engine.Physics):
         geoms = contact.geom[:ncon]
         address = contact.efc_address[:ncon]
         # +1 where the pad is geom2 (MuJoCo's contact force acts on geom2), -1 where it is geom1.
-        side_of = np.full(self.model.ngeom, -1)
-        side_of[self._pads] = (0, 1)
-        side2, side1 = side_of[geoms[:, 1]], side_of[geoms[:, 0]]
+        side2, side1 = self._pad_side[geoms[:, 1]], self._pad_side[geoms[:, 0]]
         rows = np.flatnonzero(((side1 >= 0) | (side2 >= 0)) & (address >= 0))
         if rows.size == 0:
             return out

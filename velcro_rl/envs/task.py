@@ -112,10 +112,10 @@ class VelcroPeel(base.Task):
             raise RuntimeError(f"the gripper failed to grasp the tab for {self.geometry}")
 
     def before_step(self, action, physics: VelcroPhysics) -> None:
-        index = int(np.asarray(action).reshape(-1)[0]) if np.size(action) == 1 else None
-        if index is None or not 0 <= index < spec.NUM_ACTIONS or index != np.asarray(action).reshape(-1)[0]:
+        value = np.asarray(action).reshape(-1)
+        if value.size != 1 or value[0] != int(value[0]) or not 0 <= int(value[0]) < spec.NUM_ACTIONS:
             raise ValueError(f"action must be an integer in [0, {spec.NUM_ACTIONS}), got {action!r}")
-        direction = np.asarray(spec.ACTION_DIRECTIONS[index])
+        direction = np.asarray(spec.ACTION_DIRECTIONS[int(value[0])])
         physics.begin_move(self.params.delta * direction, self.params.steps_per_action)
 
     def after_step(self, physics: VelcroPhysics) -> None:
