@@ -217,14 +217,34 @@ def test_open_loop_keeps_one_upward_direction_per_episode():
     assert OpenLoop(seed=5)(env.reset()) == actions[0]
 
 
+def _boundary_observation(point, normal, tangent, gripper):
+    return {spec.BOUNDARY_POINT: np.asarray(point, float), spec.BOUNDARY_NORMAL: np.asarray(normal, float),
+            spec.BOUNDARY_DIRECTION: np.asarray(tangent, float),
+            spec.POSITION: np.concatenate([np.asarray(gripper, float), np.zeros(3)])}
+
+
 def test_geom_greedy_pulls_between_normal_and_tangent():
     tilted = np.array([0.0, -math.sin(0.5), math.cos(0.5)])  # normal tilted toward -y
-    timestep = dm_env.restart({spec.BOUNDARY_NORMAL: tilted, spec.BOUNDARY_DIRECTION: np.array([1.0, 0.0, 0.0])})
+    # The gripper just above the boundary (closer than steer_distance): a plain pull along d.
+    timestep = dm_env.restart(_boundary_observation([0, 0, 0], tilted, [1.0, 0.0, 0.0], [0, 0, 0.05]))
     policy = GeomGreedy(normal_weight=0.5)
     expected = 0.5 * tilted + np.array([1.0, 0.0, 0.0])
     np.testing.assert_allclose(policy.pull_direction(timestep.observation), expected / np.linalg.norm(expected))
     assert policy(timestep) == 4  # +x is best aligned but does not lift (x . n = 0): +z does
     assert GeomGreedy(normal_weight=0.5, min_lift=-1.0)(timestep) == 0
+
+
+def test_geom_greedy_steers_a_flap_outside_the_cone_back_into_it():
+    # Flat strip along +x, boundary 0.5 m ahead of a gripper 0.3 m up: seen from the boundary the
+    # gripper is at 149 degrees (a grazing, shearing flap), outside the default cone (15, 110).
+    far_behind = _boundary_observation([0.5, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [0.0, 0, 0.3])
+    assert GeomGreedy()(dm_env.restart(far_behind)) == 0  # +x: swing the gripper over the boundary
+    assert GeomGreedy(steer=False)(dm_env.restart(far_behind)) == 4  # without steering: along d, +z
+    # Above and just behind the boundary (72 degrees): inside the cone, so a plain pull along d.
+    inside = _boundary_observation([0.5, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [0.6, 0, 0.3])
+    assert GeomGreedy()(dm_env.restart(inside)) == 4
+    with pytest.raises(ValueError, match="cone"):
+        GeomGreedy(cone=(120.0, 30.0))
 
 
 def test_strip_coupling_interval_matches_every_step_solving():

@@ -18,38 +18,80 @@ def best_aligned_action(direction: np.ndarray) -> int:
 class GeomGreedy:
     """Pull between the surface tangent and the boundary normal, from the true peeling boundary.
 
-    Needs ``privileged=True`` observations. The pull direction is ``normalize(w n + b)``: ``n`` the
-    outward normal at the peeling boundary, ``b`` the tangent toward the part still attached
-    (``w = 1`` is a 135 degree peel); the action is the primitive best aligned with it among those
-    that lift off the surface (``a . n >= min_lift``): with only six axes to choose from, the best
-    aligned one can otherwise point slightly into the surface on a tilted strip, which shears the
-    strip instead of peeling it. If no primitive lifts enough, the one most along ``n`` is taken.
+    Needs ``privileged=True`` observations. The wanted flap direction is ``d = normalize(w n + b)``:
+    ``n`` the outward normal at the peeling boundary ``B``, ``b`` the tangent toward the part still
+    attached. ``w = 1`` (the authors' choice) is a 135 degree peel; the default ``w = 2``, a 117 degree
+    peel, keeps the chosen axis further off the surface when only six axes are available.
+
+    Each step the policy looks at where the gripper is seen from ``B`` (its angle ``phi`` from ``b``
+    toward ``n``, in the plane of the two):
+
+    * while the gripper is near the boundary (closer than ``steer_distance``), or ``phi`` lies in
+      ``cone`` (the flap runs inside the peeling cone), it pulls along ``d``: the primitive best
+      aligned with ``d`` among those that lift off the surface (``a . n >= min_lift``; with only six
+      axes the best aligned one can otherwise point slightly into a tilted surface, which shears the
+      strip instead of peeling it);
+    * otherwise (after a long peel the boundary has run far from the gripper, or the strip wraps over
+      a cylinder and ``d`` has turned with the surface) it steers: it moves toward the point
+      ``B + (r + reach) d``, ``r`` the gripper's distance from ``B``, which swings the flap back
+      into the cone while still pulling. Without steering (``steer=False``) the gripper keeps
+      moving along ``d`` and ends up dragging a long flap at a grazing angle, which loses the strip.
 
     Args:
       normal_weight: weight ``w`` of the normal against the tangent.
-      min_lift: smallest normal component a chosen primitive must have.
+      min_lift: smallest normal component a chosen primitive must have when pulling along ``d``.
+      steer: steer the flap back into the cone (see above).
+      reach: how far beyond its current distance from the boundary the steered target lies (m).
+      cone: ``(low, high)`` degrees of ``phi`` in which the policy pulls along ``d``.
+      steer_distance: no steering while the gripper is closer than this to the boundary (m).
     """
 
-    def __init__(self, normal_weight: float = 1.0, min_lift: float = 0.2):
+    def __init__(self, normal_weight: float = 2.0, min_lift: float = 0.2, steer: bool = True,
+                 reach: float = 0.05, cone: tuple[float, float] = (15.0, 110.0), steer_distance: float = 0.1):
+        if not 0.0 <= cone[0] < cone[1] <= 180.0:
+            raise ValueError(f"GeomGreedy.cone must satisfy 0 <= low < high <= 180 degrees, got {cone!r}")
         self.normal_weight = float(normal_weight)
         self.min_lift = float(min_lift)
+        self.steer = bool(steer)
+        self.reach = float(reach)
+        self.cone = (float(cone[0]), float(cone[1]))
+        self.steer_distance = float(steer_distance)
 
     def pull_direction(self, observation) -> np.ndarray:
-        try:
-            normal = np.asarray(observation[spec.BOUNDARY_NORMAL])
-            tangent = np.asarray(observation[spec.BOUNDARY_DIRECTION])
-        except KeyError:
-            raise ValueError("GeomGreedy needs the privileged observations: load(..., privileged=True)") from None
+        """Unit wanted flap direction ``d`` at the boundary."""
+        normal, tangent = self._boundary(observation)[1:]
         direction = self.normal_weight * normal + tangent
         return direction / np.linalg.norm(direction)
 
+    def steering_motion(self, observation) -> np.ndarray | None:
+        """The steering move (not normalised), or None when the policy pulls along ``d``."""
+        if not self.steer:
+            return None
+        point, normal, tangent = self._boundary(observation)
+        to_gripper = np.asarray(observation[spec.POSITION][:3]) - point
+        distance = np.linalg.norm(to_gripper)
+        phi = np.degrees(np.arctan2(to_gripper @ normal, to_gripper @ tangent))
+        if distance < self.steer_distance or self.cone[0] <= phi <= self.cone[1]:
+            return None
+        return self.pull_direction(observation) * (distance + self.reach) - to_gripper
+
     def __call__(self, timestep: dm_env.TimeStep) -> int:
+        motion = self.steering_motion(timestep.observation)
+        if motion is not None:
+            return best_aligned_action(motion)
         direction = self.pull_direction(timestep.observation)
         normal = np.asarray(timestep.observation[spec.BOUNDARY_NORMAL])
         lift = _DIRECTIONS @ normal
         if not (lift >= self.min_lift).any():
             return int(np.argmax(lift))
         return int(np.argmax(np.where(lift >= self.min_lift, _DIRECTIONS @ direction, -np.inf)))
+
+    @staticmethod
+    def _boundary(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        try:
+            return tuple(np.asarray(observation[key], float) for key in spec.PRIVILEGED_KEYS)
+        except KeyError:
+            raise ValueError("GeomGreedy needs the privileged observations: load(..., privileged=True)") from None
 
 
 class OpenLoop:

@@ -64,7 +64,9 @@ class ModelParams:
     finger_damping: float = 20.0
     contact_solref: tuple[float, float] = (0.01, 1.0)
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
-    grip_force: float = 100.0
+    grip_force: float = 65.0
+    """N per finger. With friction 1.2 the pinch holds about 150 N: above the 70-100 N of a good peel, below
+    the forces of pulls outside the peeling cone, which therefore lose the strip (docs/simulator.md)."""
     pad_friction: float = 1.2
     noslip_iterations: int = 3
     timestep: float = 0.5 / 105

@@ -120,6 +120,7 @@ class Strip:
         self._link_index = np.concatenate([diag_a, diag_b, off], 1)  # [L, 21]
         self._slack_tolerance = 1e-4  # m: how far a step may stretch a link it treated as slack
         self._max_node_step = 0.02  # m
+        self._line_search_steps = 8
         self._handle_dofs = (3 * self.handle_nodes[:, None] + np.arange(3)).ravel()
         nodes = np.arange(self.num_nodes)
         self._node_block_index = band_index(3 * nodes[:, None] + r, 3 * nodes[:, None] + c)  # [N, 6]
@@ -224,12 +225,21 @@ class Strip:
                 break
             active |= overstretched
             on_surface |= through
-        # A trust region: no node moves more than max_node_step in one step (keeps a rare bad
-        # linearisation from throwing the strip; the next steps finish the motion).
+        # The step is the minimiser of the step energy (see _step_energy), which is convex apart
+        # from the handle links, so the Newton step above is a descent direction. A trust region
+        # (no node moves more than max_node_step) and a backtracking line search keep a bad
+        # linearisation, e.g. just after hooks let go, from throwing the strip: without them a
+        # nearly slack flap could overshoot and snap taut with a spurious force spike.
         largest = np.abs(delta).max() if delta.size else 0.0
-        if largest > self._max_node_step:
+        scale = min(1.0, self._max_node_step / largest) if largest > 0 else 1.0
+        slope = -float(force.ravel()[:n] @ delta)  # directional derivative of the energy (< 0)
+        energy0 = self._step_energy(x, x, handle_points, dt)
+        for _ in range(self._line_search_steps):
             positions = x.copy()
-            positions.reshape(-1)[:n] += delta * (self._max_node_step / largest)
+            positions.reshape(-1)[:n] += scale * delta
+            if self._step_energy(positions, x, handle_points, dt) <= energy0 + 1e-4 * scale * slope:
+                break
+            scale *= 0.5
         self.positions = positions
 
         # Condensed coupling of the handle: G maps a rigid handle motion to its points' motion.
@@ -248,6 +258,25 @@ class Strip:
         self.handle_stiffness = 0.5 * (stiffness + stiffness.T)
         tension = self.handle_tension(handle_points)
         self.handle_wrench = np.concatenate([tension.sum(0), _cross(rho, tension).sum(0)])
+
+    def _step_energy(self, x: np.ndarray, start: np.ndarray, handle_points: np.ndarray, dt: float) -> float:
+        """Energy whose minimiser is the backward Euler step from ``start``: springs, hooks,
+        surface penalty and gravity at ``x``, plus the drag term ``c / (2 dt) |x - start|^2``."""
+        p = self.params
+        a, b = self.link_nodes.T
+        tension, _, _ = self._springs(x[b] - x[a], self.rest_lengths, p.link_stiffness)
+        h_tension, _, _ = self._springs(x[self.handle_nodes] - handle_points, self.handle_rest_lengths,
+                                        p.link_stiffness, tension_only=False)
+        hooked = self.attached
+        hook_stretch = x[hooked] - self.anchors[hooked]
+        depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
+        penetration = np.minimum(depth, 0.0)
+        moved = x - start
+        return float(0.5 * (tension @ tension + h_tension @ h_tension) / p.link_stiffness
+                     + 0.5 * p.hook_stiffness * np.einsum("ij,ij->", hook_stretch, hook_stretch)
+                     + 0.5 * p.surface_stiffness * penetration @ penetration
+                     + p.node_mass * p.gravity * x[:, 2].sum()
+                     + 0.5 * p.drag / dt * np.einsum("ij,ij->", moved, moved))
 
     def predict(self, handle_motion: np.ndarray) -> None:
         """Moves the nodes by the linear response to a rigid handle motion (translation, rotation

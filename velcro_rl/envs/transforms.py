@@ -19,7 +19,7 @@ stop on the first primitive that produced informative feedback:
     squeeze (equal and opposite on the two pads) cancels, leaving the pull of the strip. This is what the
     paper measured (its force magnitudes come from a wrist load sensor, section II) and it is the only
     reading that can fall below a threshold while the fingers hold the tab: the simulator's pads each
-    feel the full grip force (40 N by default) at all times.
+    feel the full grip force (65 N by default) at all times.
   - ``"finger"``: ``max_t max(|F1(t)|, |F2(t)|)``, the larger single-fingertip magnitude (grip included).
 * ``"displacement"`` (authors' code): weak = the gripper moved freely, i.e. its xyz position changed by
   *at least* ``displacement_fraction * delta`` over the primitive (slack strip, nothing resisting the
