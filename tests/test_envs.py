@@ -12,6 +12,8 @@ from dm_env import test_utils
 from velcro_rl.baselines import GeomGreedy, OpenLoop
 from velcro_rl.envs import CASE_SIZES, Geometry, load, names, spec, test_set
 from velcro_rl.envs.geometry import GeometryDistribution
+from velcro_rl.envs.model import ModelParams, handle_attachment_points, strip_layout
+from velcro_rl.envs.strip import Strip
 
 PULL_UP = 4  # +z
 
@@ -266,3 +268,24 @@ def test_strip_coupling_interval_matches_every_step_solving():
     assert broken_1 >= 30
     assert abs(broken_1 - broken_7) <= 6  # at most one column apart
     assert force_7 == pytest.approx(force_1, rel=0.15)
+
+
+def test_strip_steps_never_raise_the_step_energy():
+    """Each strip step is a descent step on its (backward Euler) energy, even when the handle jerks
+    a slack flap around: the line search rejects overshoots that would snap the flap taut with a
+    spurious force spike. Measured: without the line search the same jerks raise it by up to 1.1 J."""
+    params = ModelParams()
+    geometry = Geometry("flat")
+    anchors, normals, surface = strip_layout(geometry, params)
+    handle = handle_attachment_points(geometry, params)
+    strip = Strip(anchors, normals, surface, handle, params.strip_params())
+    strip.attached[: 10 * params.rows] = False  # a 20 cm peeled flap
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        handle = handle + rng.normal(size=3) * 0.03 + np.array([0.0, 0.0, 0.003])
+        start = strip.positions.copy()
+        before = strip.step_energy(start, start, handle, 0.033)
+        strip.step(handle, handle.mean(0), 0.033)
+        assert strip.step_energy(strip.positions, start, handle, 0.033) <= before + 1e-9
+        assert np.abs(strip.positions - start).max() <= 0.02 + 1e-9  # the trust region
+        strip.break_hooks()

@@ -225,7 +225,7 @@ class Strip:
                 break
             active |= overstretched
             on_surface |= through
-        # The step is the minimiser of the step energy (see _step_energy), which is convex apart
+        # The step is the minimiser of the step energy (see step_energy), which is convex apart
         # from the handle links, so the Newton step above is a descent direction. A trust region
         # (no node moves more than max_node_step) and a backtracking line search keep a bad
         # linearisation, e.g. just after hooks let go, from throwing the strip: without them a
@@ -233,11 +233,11 @@ class Strip:
         largest = np.abs(delta).max() if delta.size else 0.0
         scale = min(1.0, self._max_node_step / largest) if largest > 0 else 1.0
         slope = -float(force.ravel()[:n] @ delta)  # directional derivative of the energy (< 0)
-        energy0 = self._step_energy(x, x, handle_points, dt)
+        energy0 = self.step_energy(x, x, handle_points, dt)
         for _ in range(self._line_search_steps):
             positions = x.copy()
             positions.reshape(-1)[:n] += scale * delta
-            if self._step_energy(positions, x, handle_points, dt) <= energy0 + 1e-4 * scale * slope:
+            if self.step_energy(positions, x, handle_points, dt) <= energy0 + 1e-4 * scale * slope:
                 break
             scale *= 0.5
         self.positions = positions
@@ -259,7 +259,7 @@ class Strip:
         tension = self.handle_tension(handle_points)
         self.handle_wrench = np.concatenate([tension.sum(0), _cross(rho, tension).sum(0)])
 
-    def _step_energy(self, x: np.ndarray, start: np.ndarray, handle_points: np.ndarray, dt: float) -> float:
+    def step_energy(self, x: np.ndarray, start: np.ndarray, handle_points: np.ndarray, dt: float) -> float:
         """Energy whose minimiser is the backward Euler step from ``start``: springs, hooks,
         surface penalty and gravity at ``x``, plus the drag term ``c / (2 dt) |x - start|^2``."""
         p = self.params
