@@ -121,6 +121,7 @@ class Strip:
         self._slack_tolerance = 1e-4  # m: how far a step may stretch a link it treated as slack
         self._max_node_step = 0.02  # m
         self._line_search_steps = 8
+        self._line_search_above = 0.002  # m: steps whose largest node move is below this skip it
         self._handle_dofs = (3 * self.handle_nodes[:, None] + np.arange(3)).ravel()
         nodes = np.arange(self.num_nodes)
         self._node_block_index = band_index(3 * nodes[:, None] + r, 3 * nodes[:, None] + c)  # [N, 6]
@@ -178,7 +179,8 @@ class Strip:
                                                     self.handle_rest_lengths, p.link_stiffness, tension_only=False)
         force[self.handle_nodes] -= h_tension[:, None] * h_unit
         hooked = self.attached
-        force[hooked] -= p.hook_stiffness * (x[hooked] - self.anchors[hooked])
+        hook_stretch = x[hooked] - self.anchors[hooked]
+        force[hooked] -= p.hook_stiffness * hook_stretch
         depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
         below = np.flatnonzero(depth < 0)
         force[below] -= p.surface_stiffness * depth[below, None] * self.normals[below]
@@ -232,14 +234,18 @@ class Strip:
         # nearly slack flap could overshoot and snap taut with a spurious force spike.
         largest = np.abs(delta).max() if delta.size else 0.0
         scale = min(1.0, self._max_node_step / largest) if largest > 0 else 1.0
-        slope = -float(force.ravel()[:n] @ delta)  # directional derivative of the energy (< 0)
-        energy0 = self.step_energy(x, x, handle_points, dt)
-        for _ in range(self._line_search_steps):
+        if largest > self._line_search_above:  # small steps are well linearised: no check needed
+            slope = -float(force.ravel()[:n] @ delta)  # directional derivative of the energy (< 0)
+            energy0 = self._energy(tension, h_tension, hook_stretch, depth, x, 0.0)
+            for _ in range(self._line_search_steps):
+                positions = x.copy()
+                positions.reshape(-1)[:n] += scale * delta
+                if self.step_energy(positions, x, handle_points, dt) <= energy0 + 1e-4 * scale * slope:
+                    break
+                scale *= 0.5
+        elif scale < 1.0:
             positions = x.copy()
             positions.reshape(-1)[:n] += scale * delta
-            if self.step_energy(positions, x, handle_points, dt) <= energy0 + 1e-4 * scale * slope:
-                break
-            scale *= 0.5
         self.positions = positions
 
         # Condensed coupling of the handle: G maps a rigid handle motion to its points' motion.
@@ -270,13 +276,16 @@ class Strip:
         hooked = self.attached
         hook_stretch = x[hooked] - self.anchors[hooked]
         depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
-        penetration = np.minimum(depth, 0.0)
         moved = x - start
+        return self._energy(tension, h_tension, hook_stretch, depth, x, 0.5 * p.drag / dt * np.einsum("ij,ij->", moved, moved))
+
+    def _energy(self, tension, h_tension, hook_stretch, depth, x, drag_energy: float) -> float:
+        p = self.params
+        penetration = np.minimum(depth, 0.0)
         return float(0.5 * (tension @ tension + h_tension @ h_tension) / p.link_stiffness
                      + 0.5 * p.hook_stiffness * np.einsum("ij,ij->", hook_stretch, hook_stretch)
                      + 0.5 * p.surface_stiffness * penetration @ penetration
-                     + p.node_mass * p.gravity * x[:, 2].sum()
-                     + 0.5 * p.drag / dt * np.einsum("ij,ij->", moved, moved))
+                     + p.node_mass * p.gravity * x[:, 2].sum() + drag_energy)
 
     def predict(self, handle_motion: np.ndarray) -> None:
         """Moves the nodes by the linear response to a rigid handle motion (translation, rotation
