@@ -213,7 +213,11 @@ class VelcroPhysics(engine.Physics):
         d = self._raw_data
         d.xfrc_applied[self._handle_body] = self._coupling_wrench - self._coupling_stiffness @ self._handle_motion()
         mujoco.mj_step(self._raw_model, d)
-        warnings = d.warning
+
+    def _check_warnings(self) -> None:
+        """Flags divergence if MuJoCo raised a bad-state warning (its counters are sticky, so this
+        runs once per strip step rather than after every MuJoCo step)."""
+        warnings = self._raw_data.warning
         if warnings[_BAD_STATE[0]].number or warnings[_BAD_STATE[1]].number or warnings[_BAD_STATE[2]].number:
             self.diverged = True
 
@@ -221,6 +225,7 @@ class VelcroPhysics(engine.Physics):
         """One strip step with the handle where it is now, hook breaks, coupling and drawing."""
         d = self._raw_data
         q = self._handle_qpos
+        self._check_warnings()
         mujoco.mj_kinematics(self._raw_model, d)
         centre = d.qpos[q:q + 3].copy()
         if hasattr(self, "_coupling_origin"):
