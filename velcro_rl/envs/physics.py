@@ -30,7 +30,7 @@ class VelcroPhysics(engine.Physics):
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, geometry: Geometry = Geometry(), params: model_lib.ModelParams = model_lib.ModelParams(),
-               substeps: int = 7, strip_interval: int = 3) -> "VelcroPhysics":
+               substeps: int = 7, strip_interval: int = 14) -> "VelcroPhysics":
         """Builds the scene for ``geometry``.
 
         Args:
@@ -84,6 +84,7 @@ class VelcroPhysics(engine.Physics):
         self.strip: Strip | None = None
         self._trajectory = np.zeros((0, 3))
         self._step_in_move = 0
+        self._steps_since_strip = 0
         self.tactile_samples: list[np.ndarray] = []
         self.diverged = False
         self._hold_lost = False
@@ -192,7 +193,10 @@ class VelcroPhysics(engine.Physics):
                 self._raw_data.ctrl[self._servo_ids] = self._trajectory[k]
             self._mujoco_step()
             self._step_in_move += 1
-            if self._step_in_move % self.strip_interval == 0:
+            # Counted across moves, so strip steps stay evenly spaced when a move's length is not a
+            # multiple of the interval.
+            self._steps_since_strip += 1
+            if self._steps_since_strip == self.strip_interval:
                 self._refresh_strip(self.timestep() * self.strip_interval)
             if self._step_in_move % self.substeps == 0:
                 self.tactile_samples.append(self.fingertip_wrenches().ravel())
@@ -223,6 +227,7 @@ class VelcroPhysics(engine.Physics):
 
     def _refresh_strip(self, dt: float) -> None:
         """One strip step with the handle where it is now, hook breaks, coupling and drawing."""
+        self._steps_since_strip = 0
         d = self._raw_data
         q = self._handle_qpos
         self._check_warnings()

@@ -100,6 +100,7 @@ class Strip:
         self.positions = self.anchors.copy()
         self.attached = np.ones(self.num_nodes, bool)
         self._handle_response = np.zeros((self._n, 6))
+        self._handle_lever = 0.0
 
     # ----------------------------------------------------------------------------------------------
     def _build_scatter_indices(self) -> None:
@@ -250,6 +251,7 @@ class Strip:
 
         # Condensed coupling of the handle: G maps a rigid handle motion to its points' motion.
         rho = handle_points - handle_centre
+        self._handle_lever = float(np.sqrt(np.einsum("ij,ij->i", rho, rho).max()))
         g = np.zeros((self.rows, 3, 6))
         g[:, [0, 1, 2], [0, 1, 2]] = 1.0
         g[:, :, 3:] = -_skew(rho)
@@ -290,8 +292,18 @@ class Strip:
     def predict(self, handle_motion: np.ndarray) -> None:
         """Moves the nodes by the linear response to a rigid handle motion (translation, rotation
         vector) since the last step: the state the coupling force assumed, and the starting point
-        that keeps the next step's correction small."""
-        self.positions = self.positions + (self._handle_response @ handle_motion).reshape(-1, 3)
+        that keeps the next step's correction small.
+
+        No node is moved further than the handle's attachment points moved: a strip pulled along
+        by its handle cannot outrun it, but the linearisation of a nearly slack flap can (measured:
+        10.7 mm of predicted node motion for a 2.6 mm handle move, which snapped the flap taut
+        with a 210 N spike and cost the grasp)."""
+        moves = (self._handle_response @ handle_motion).reshape(-1, 3)
+        reach = np.linalg.norm(handle_motion[:3]) + np.linalg.norm(handle_motion[3:]) * self._handle_lever
+        largest = np.sqrt(np.einsum("ij,ij->i", moves, moves).max())
+        if largest > reach:
+            moves *= reach / largest
+        self.positions = self.positions + moves
 
     def _active_dofs(self) -> int:
         window = self.params.window_columns

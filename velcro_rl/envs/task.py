@@ -24,12 +24,14 @@ class TaskParams:
     """How the task runs (defaults in brackets).
 
     Attributes:
-      delta: length (m) of one primitive move [0.03]. With 3 cm moves geom-greedy peels the 0.72 m
-        strip in ~50 actions, so the 200-action budget keeps the paper's proportion (49.5-61.8).
+      delta: length (m) of one primitive move [0.015]. With 1.5 cm moves geom-greedy peels the 0.72 m
+        strip in 77-89 actions on average over the test cases (README), 38-45 % of the 200-action
+        budget (paper: 49.5-61.8 actions, 25-31 %).
       action_duration: simulated time (s) of one primitive [0.5 s, the paper's 15 samples at 30 Hz].
       num_samples: tactile samples per primitive [15].
       steps_per_sample: MuJoCo steps between tactile samples [7, i.e. a 4.76 ms MuJoCo step].
-      strip_interval: MuJoCo steps per strip step [7, once per tactile sample].
+      strip_interval: MuJoCo steps per strip step [14, every other tactile sample; between strip
+        steps the handle feels the strip's linearised wrench, see docs/simulator.md].
       max_actions: time limit in primitives; reaching it truncates with discount 1 [200].
       privileged: add the true peeling boundary to the observations [False].
     """
@@ -38,7 +40,7 @@ class TaskParams:
     action_duration: float = 0.5
     num_samples: int = 15
     steps_per_sample: int = 7
-    strip_interval: int = 7
+    strip_interval: int = 14
     max_actions: int = 200
     privileged: bool = False
 
