@@ -250,11 +250,11 @@ def test_geom_greedy_steers_a_flap_outside_the_cone_back_into_it():
 
 
 def test_strip_coupling_interval_matches_every_step_solving():
-    """Solving the strip every 14 MuJoCo steps (the default, with the linearised handle coupling and
-    its predictor) peels like solving it at every MuJoCo step (measured: 42 hooks either way and a
+    """Solving the strip every 7 or 14 MuJoCo steps (7 is the default), with the linearised handle
+    coupling and its predictor, peels like solving it at every MuJoCo step (measured: 42 hooks either way and a
     median peak force of 23.6 N every step, 23.7 N every 7, 24.2 N every 14 over these 24 pulls)."""
     results = []
-    for interval in (1, 14):
+    for interval in (1, 7, 14):
         env = load(Geometry("flat", euler=(0.3, -0.2, 0.5)), strip_interval=interval, max_actions=24)
         timestep = env.reset()
         broken, forces = 0.0, []
@@ -264,10 +264,11 @@ def test_strip_coupling_interval_matches_every_step_solving():
             tactile = timestep.observation[spec.TACTILE]
             forces.append(np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1).max())
         results.append((broken, np.median(forces)))
-    (broken_1, force_1), (broken_14, force_14) = results
+    (broken_1, force_1), *coarser = results
     assert broken_1 >= 30
-    assert abs(broken_1 - broken_14) <= 6  # at most one column apart
-    assert force_14 == pytest.approx(force_1, rel=0.15)
+    for broken, force in coarser:
+        assert abs(broken_1 - broken) <= 6  # at most one column apart
+        assert force == pytest.approx(force_1, rel=0.15)
 
 
 def test_strip_steps_never_raise_the_step_energy():

@@ -30,7 +30,7 @@ class VelcroPhysics(engine.Physics):
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, geometry: Geometry = Geometry(), params: model_lib.ModelParams = model_lib.ModelParams(),
-               substeps: int = 7, strip_interval: int = 14) -> "VelcroPhysics":
+               substeps: int = 7, strip_interval: int = 7) -> "VelcroPhysics":
         """Builds the scene for ``geometry``.
 
         Args:

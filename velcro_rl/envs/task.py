@@ -30,8 +30,8 @@ class TaskParams:
       action_duration: simulated time (s) of one primitive [0.5 s, the paper's 15 samples at 30 Hz].
       num_samples: tactile samples per primitive [15].
       steps_per_sample: MuJoCo steps between tactile samples [7, i.e. a 4.76 ms MuJoCo step].
-      strip_interval: MuJoCo steps per strip step [14, every other tactile sample; between strip
-        steps the handle feels the strip's linearised wrench, see docs/simulator.md].
+      strip_interval: MuJoCo steps per strip step [7, once per tactile sample; between strip steps
+        the handle feels the strip's linearised wrench, see docs/simulator.md].
       max_actions: time limit in primitives; reaching it truncates with discount 1 [200].
       privileged: add the true peeling boundary to the observations [False].
     """
@@ -40,7 +40,7 @@ class TaskParams:
     action_duration: float = 0.5
     num_samples: int = 15
     steps_per_sample: int = 7
-    strip_interval: int = 14
+    strip_interval: int = 7
     max_actions: int = 200
     privileged: bool = False
 
