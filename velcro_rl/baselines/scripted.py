@@ -59,32 +59,38 @@ class GeomGreedy:
 
     def pull_direction(self, observation) -> np.ndarray:
         """Unit wanted flap direction ``d`` at the boundary."""
-        normal, tangent = self._boundary(observation)[1:]
-        direction = self.normal_weight * normal + tangent
-        return direction / np.linalg.norm(direction)
+        _, normal, tangent = self._boundary(observation)
+        return self._direction(normal, tangent)
 
     def steering_motion(self, observation) -> np.ndarray | None:
         """The steering move (not normalised), or None when the policy pulls along ``d``."""
+        point, normal, tangent = self._boundary(observation)
+        return self._steering(point, normal, tangent, np.asarray(observation[spec.POSITION][:3]))
+
+    def __call__(self, timestep: dm_env.TimeStep) -> int:
+        point, normal, tangent = self._boundary(timestep.observation)
+        motion = self._steering(point, normal, tangent, np.asarray(timestep.observation[spec.POSITION][:3]))
+        if motion is not None:
+            return best_aligned_action(motion)
+        lift = _DIRECTIONS @ normal
+        if not (lift >= self.min_lift).any():
+            return int(np.argmax(lift))
+        direction = self._direction(normal, tangent)
+        return int(np.argmax(np.where(lift >= self.min_lift, _DIRECTIONS @ direction, -np.inf)))
+
+    def _direction(self, normal: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+        direction = self.normal_weight * normal + tangent
+        return direction / np.linalg.norm(direction)
+
+    def _steering(self, point, normal, tangent, gripper) -> np.ndarray | None:
         if not self.steer:
             return None
-        point, normal, tangent = self._boundary(observation)
-        to_gripper = np.asarray(observation[spec.POSITION][:3]) - point
+        to_gripper = gripper - point
         distance = np.linalg.norm(to_gripper)
         phi = np.degrees(np.arctan2(to_gripper @ normal, to_gripper @ tangent))
         if distance < self.steer_distance or self.cone[0] <= phi <= self.cone[1]:
             return None
-        return self.pull_direction(observation) * (distance + self.reach) - to_gripper
-
-    def __call__(self, timestep: dm_env.TimeStep) -> int:
-        motion = self.steering_motion(timestep.observation)
-        if motion is not None:
-            return best_aligned_action(motion)
-        direction = self.pull_direction(timestep.observation)
-        normal = np.asarray(timestep.observation[spec.BOUNDARY_NORMAL])
-        lift = _DIRECTIONS @ normal
-        if not (lift >= self.min_lift).any():
-            return int(np.argmax(lift))
-        return int(np.argmax(np.where(lift >= self.min_lift, _DIRECTIONS @ direction, -np.inf)))
+        return self._direction(normal, tangent) * (distance + self.reach) - to_gripper
 
     @staticmethod
     def _boundary(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
