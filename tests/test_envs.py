@@ -15,6 +15,8 @@ from velcro_rl.envs.geometry import GeometryDistribution
 from velcro_rl.envs.model import ModelParams, handle_attachment_points, strip_layout
 from velcro_rl.envs.strip import Strip
 
+from strip_reference import ReferenceStrip
+
 PULL_UP = 4  # +z
 
 
@@ -290,3 +292,30 @@ def test_strip_steps_never_raise_the_step_energy():
         assert strip.step_energy(strip.positions, start, handle, 0.033) <= before + 1e-9
         assert np.abs(strip.positions - start).max() <= 0.02 + 1e-9  # the trust region
         strip.break_hooks()
+
+
+@pytest.mark.parametrize("geometry", [Geometry("flat"), Geometry("cylinder", radius=0.6),
+                                      Geometry("flat", euler=(0.3, -0.2, 0.5))])
+def test_compiled_strip_step_matches_the_numpy_reference(geometry):
+    """The numba kernels compute the same step as the original vectorised numpy/LAPACK code: node
+    positions, the handle's coupling wrench and stiffness, and the linear response used by predict.
+    Jerky handle moves make the active set, the trust region and the line search all take part."""
+    params = ModelParams()
+    anchors, normals, surface = strip_layout(geometry, params)
+    handle = handle_attachment_points(geometry, params)
+    strips = [cls(anchors, normals, surface, handle, params.strip_params()) for cls in (Strip, ReferenceStrip)]
+    rng = np.random.default_rng(1)
+    compiled, reference = strips
+    for k in range(60):
+        scale = 0.03 if k % 3 == 0 else 0.002
+        handle = handle + rng.normal(size=3) * scale + np.array([0.0, 0.0, 0.004]) + 0.002 * normals[0, 0]
+        reference.positions, reference.attached = compiled.positions.copy(), compiled.attached.copy()
+        for strip in strips:
+            strip.step(handle, handle.mean(0), 0.0049)
+        np.testing.assert_allclose(compiled.positions, reference.positions, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(compiled.handle_wrench, reference.handle_wrench, rtol=1e-7, atol=1e-7)
+        np.testing.assert_allclose(compiled.handle_stiffness, reference.handle_stiffness, rtol=1e-7, atol=1e-5)
+        np.testing.assert_allclose(compiled._handle_response, reference._handle_response, rtol=0, atol=1e-9)
+        broken = [strip.break_hooks() for strip in strips]
+        np.testing.assert_array_equal(*broken)
+    assert not compiled.attached[: 3 * params.rows].any()  # the pulls did peel

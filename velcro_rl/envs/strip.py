@@ -17,8 +17,9 @@ from the first column to the handle, and a one-sided penalty that keeps nodes ab
 is a small drag (relaxation time ``c / k_hook`` of tens of microseconds), so the strip is in
 quasi-static equilibrium at every step. Each step is one linearly implicit (backward) Euler step,
 ``(c / dt + H) dx = -grad E + m g``, with the positive semi-definite part of the Hessian ``H``: a
-banded system (nodes ordered column by column) solved with LAPACK's banded Cholesky, which is stable
-at any timestep.
+banded system (nodes ordered column by column) solved by a banded Cholesky factorisation, which is
+stable at any timestep. The arithmetic lives in ``strip_kernels.py``, compiled with numba: with numpy
+a step cost ~0.6 ms of array-call overhead for a few hundred unknowns.
 
 The handle, gripper, fingers and their contacts stay in MuJoCo. The handle links appear on both
 sides with the same stiffness: here with the handle's attachment points held fixed, and in MuJoCo as
@@ -31,12 +32,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.linalg import lapack
-from threadpoolctl import ThreadpoolController
 
-# The strip's banded systems are small: BLAS threads only add overhead, and on shared cores far more
-# than that (10-20x measured here with 2 threads under load). Each step runs single-threaded.
-_BLAS = ThreadpoolController().select(user_api="blas")
+from velcro_rl.envs import strip_kernels as kernels
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,8 +77,13 @@ class Strip:
         along = np.stack([idx[:-1].ravel(), idx[1:].ravel()], 1)
         across = np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1)
         self.link_nodes = np.concatenate([along, across])  # [L, 2], first < second
+        self._link_a, self._link_b = (np.ascontiguousarray(i) for i in self.link_nodes.T)
         self.handle_nodes = idx[0].copy()
-        self._build_scatter_indices()
+        self._slack_tolerance = 1e-4  # m: how far a step may stretch a link it treated as slack
+        self._max_node_step = 0.02  # m: trust region of one step
+        self._line_search_steps = 8
+        self._line_search_above = 0.002  # m: steps whose largest node move is below this skip it
+        self._band = np.zeros((self._n, self._kd + 1))  # scratch for the banded matrix and its factor
         self.set_rest(anchors, normals, surface_points, handle_points)
 
     # ----------------------------------------------------------------------------------------------
@@ -99,58 +101,21 @@ class Strip:
         """All hooks attached, nodes at their anchors."""
         self.positions = self.anchors.copy()
         self.attached = np.ones(self.num_nodes, bool)
-        self._handle_response = np.zeros((self._n, 6))
+        self._handle_response = np.zeros((self._n, 6))  # d(node coordinates)/d(handle motion)
         self._handle_lever = 0.0
+        self.last_passes = 0  # active-set passes of the last step (a diagnostic)
 
     # ----------------------------------------------------------------------------------------------
-    def _build_scatter_indices(self) -> None:
-        """Flat indices into LAPACK's upper banded storage for every Hessian entry we assemble."""
-        n, kd = self._n, self._kd
-
-        def band_index(i, j):  # i <= j
-            return (kd + i - j) * n + j
-
-        r, c = np.triu_indices(3)
-        self._upper_r, self._upper_c = r, c
-        a, b = self.link_nodes.T
-        # Per link: upper entries of the (a, a) and (b, b) blocks, all entries of the (a, b) block.
-        diag_a = band_index(3 * a[:, None] + r, 3 * a[:, None] + c)
-        diag_b = band_index(3 * b[:, None] + r, 3 * b[:, None] + c)
-        rr, cc = np.divmod(np.arange(9), 3)
-        off = band_index(3 * a[:, None] + rr, 3 * b[:, None] + cc)
-        self._link_index = np.concatenate([diag_a, diag_b, off], 1)  # [L, 21]
-        self._slack_tolerance = 1e-4  # m: how far a step may stretch a link it treated as slack
-        self._max_node_step = 0.02  # m
-        self._line_search_steps = 8
-        self._line_search_above = 0.002  # m: steps whose largest node move is below this skip it
-        self._handle_dofs = (3 * self.handle_nodes[:, None] + np.arange(3)).ravel()
-        nodes = np.arange(self.num_nodes)
-        self._node_block_index = band_index(3 * nodes[:, None] + r, 3 * nodes[:, None] + c)  # [N, 6]
-        self._main_diagonal = band_index(np.arange(n), np.arange(n))
-        self._band_size = (kd + 1) * n
-
-    @staticmethod
-    def _springs(delta: np.ndarray, rest: np.ndarray, stiffness: float, tension_only: bool = True):
-        """Springs along ``delta``: ``(tension, unit, length)``; tension-only springs go slack below
-        their rest length."""
-        length = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-        unit = delta / np.maximum(length, 1e-12)[:, None]
-        tension = stiffness * (length - rest)
-        if tension_only:
-            np.maximum(tension, 0.0, out=tension)
-        return tension, unit, length
-
-    @staticmethod
-    def _spring_blocks(tension, unit, length, stiffness: float) -> np.ndarray:
-        """[S, 3, 3] positive semi-definite stiffness blocks of stretched springs."""
-        outer = unit[:, :, None] * unit[:, None, :]
-        geometric = (np.maximum(tension, 0.0) / np.maximum(length, 1e-12))[:, None, None]
-        blocks = (stiffness - geometric) * outer
-        blocks[:, [0, 1, 2], [0, 1, 2]] += geometric[:, :, 0]
-        return blocks
-
     def step(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> None:
         """Advances the strip by ``dt`` with the handle's attachment points held at ``handle_points``.
+
+        One linearly implicit Euler step, re-solved with links it overstretched counted taut and
+        nodes it pushed through the surface held on it; then a trust region (no node moves more than
+        2 cm) and, for node moves over 2 mm, a backtracking line search on :meth:`step_energy`.
+        The step minimises that energy, which is convex apart from the handle links, so the solve
+        gives a descent direction; the line search keeps a bad linearisation (just after hooks let
+        go) from throwing a nearly slack flap, which would otherwise snap taut with a spurious force
+        spike.
 
         Also refreshes the handle coupling: :attr:`handle_wrench` (force and torque about
         ``handle_centre`` that the strip exerts on the handle now) and :attr:`handle_stiffness`, the
@@ -158,136 +123,40 @@ class Strip:
         vector) within the next ``dt``. The physics applies ``wrench - stiffness @ motion`` to the
         handle at every MuJoCo step in between, which keeps the strip-handle coupling stable at
         MuJoCo's timestep while the strip itself is solved less often.
+
+        If the step's matrix is not positive definite (a non-finite state), the positions become NaN
+        and the coupling is left as it was: the physics flags the episode as diverged.
         """
-        with _BLAS.limit(limits=1):
-            self._step(handle_points, handle_centre, dt)
-
-    def _step(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> None:
         p = self.params
-        x = self.positions
-        a, b = self.link_nodes.T
-        n_nodes = self.num_nodes
-
-        # Forces: links (tension-only), handle links, hooks, surface penalty, gravity.
-        tension, unit, length = self._springs(x[b] - x[a], self.rest_lengths, p.link_stiffness)
-        pull = tension[:, None] * unit
-        force = np.stack([np.bincount(a, pull[:, c], n_nodes) - np.bincount(b, pull[:, c], n_nodes)
-                          for c in range(3)], 1)
-        force[:, 2] -= p.node_mass * p.gravity
-        # The handle clamps the strip's end: its links also resist compression, which keeps the
-        # handle's coupling stiffness continuous (the coupling is linearised between strip steps).
-        h_tension, h_unit, h_length = self._springs(x[self.handle_nodes] - handle_points,
-                                                    self.handle_rest_lengths, p.link_stiffness, tension_only=False)
-        force[self.handle_nodes] -= h_tension[:, None] * h_unit
-        hooked = self.attached
-        hook_stretch = x[hooked] - self.anchors[hooked]
-        force[hooked] -= p.hook_stiffness * hook_stretch
-        depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
-        below = np.flatnonzero(depth < 0)
-        force[below] -= p.surface_stiffness * depth[below, None] * self.normals[below]
-
-        # Matrix c/dt + H in upper banded storage. A linearised step ignores slack links and nodes
-        # above the surface, and could overstretch the ones or push the others through it; so the
-        # step is re-solved with such links counted taut and such nodes held at the surface (an
-        # active-set iteration, rarely more than one pass). Both are conservative: they only add
-        # stiffness, never force.
-        r, c = self._upper_r, self._upper_c
-        handle_k = self._spring_blocks(h_tension, h_unit, h_length, p.link_stiffness)
-        diagonal = np.full(self._n, p.drag / dt)
-        diagonal[np.repeat(hooked, 3)] += p.hook_stiffness
-        n = self._active_dofs()
-        active = tension > 0
-        on_surface = depth < 0
-        for _ in range(4):
-            taut = np.flatnonzero(active)
-            link_k = self._spring_blocks(tension[taut], unit[taut], length[taut], p.link_stiffness)
-            values = np.concatenate([link_k[:, r, c], link_k[:, r, c], -link_k.reshape(-1, 9)], 1).ravel()
-            band = np.bincount(self._link_index[taut].ravel(), weights=values, minlength=self._band_size).astype(float)
-            node_blocks = np.zeros((n_nodes, 3, 3))
-            node_blocks[self.handle_nodes] += handle_k
-            normals_on = self.normals[on_surface]
-            node_blocks[on_surface] += p.surface_stiffness * normals_on[:, :, None] * normals_on[:, None, :]
-            band += np.bincount(self._node_block_index.ravel(), weights=node_blocks[:, r, c].ravel(),
-                                minlength=self._band_size)
-            band[self._main_diagonal] += diagonal
-            # Solve only the leading columns (nodes are ordered column by column): the peeled part
-            # and a window of attached columns; nodes beyond the window are held where they are.
-            factor, info = lapack.dpbtrf(band.reshape(self._kd + 1, self._n)[:, :n])
-            if info != 0:
-                self.positions = np.full_like(x, np.nan)  # flagged as diverged by the physics
-                return
-            delta, _ = lapack.dpbtrs(factor, force.ravel()[:n])
-            positions = x.copy()
-            positions.reshape(-1)[:n] += delta
-            new_delta = positions[b] - positions[a]
-            new_length = np.sqrt(np.einsum("ij,ij->i", new_delta, new_delta))
-            overstretched = ~active & (new_length > self.rest_lengths + self._slack_tolerance)
-            through = ~on_surface & (np.einsum("ij,ij->i", positions - self.surface_points, self.normals)
-                                     < -self._slack_tolerance)
-            if not (overstretched.any() or through.any()):
-                break
-            active |= overstretched
-            on_surface |= through
-        # The step is the minimiser of the step energy (see step_energy), which is convex apart
-        # from the handle links, so the Newton step above is a descent direction. A trust region
-        # (no node moves more than max_node_step) and a backtracking line search keep a bad
-        # linearisation, e.g. just after hooks let go, from throwing the strip: without them a
-        # nearly slack flap could overshoot and snap taut with a spurious force spike.
-        largest = np.abs(delta).max() if delta.size else 0.0
-        scale = min(1.0, self._max_node_step / largest) if largest > 0 else 1.0
-        if largest > self._line_search_above:  # small steps are well linearised: no check needed
-            slope = -float(force.ravel()[:n] @ delta)  # directional derivative of the energy (< 0)
-            energy0 = self._energy(tension, h_tension, hook_stretch, depth, x, 0.0)
-            for _ in range(self._line_search_steps):
-                positions = x.copy()
-                positions.reshape(-1)[:n] += scale * delta
-                if self.step_energy(positions, x, handle_points, dt) <= energy0 + 1e-4 * scale * slope:
-                    break
-                scale *= 0.5
-        elif scale < 1.0:
-            positions = x.copy()
-            positions.reshape(-1)[:n] += scale * delta
+        handle_points = np.ascontiguousarray(handle_points, float)
+        handle_centre = np.ascontiguousarray(handle_centre, float)
+        positions = np.empty_like(self.positions)
+        stiffness, wrench = np.empty((6, 6)), np.empty(6)
+        passes = kernels.strip_step(
+            self.positions, self._active_dofs(), dt, self._link_a, self._link_b, self.rest_lengths,
+            self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.anchors,
+            self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, p.surface_stiffness,
+            p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step, self._line_search_above,
+            self._line_search_steps, positions, self._handle_response, stiffness, wrench, self._band)
+        if passes == kernels.SINGULAR:
+            self.positions = np.full_like(self.positions, np.nan)
+            return
         self.positions = positions
-
-        # Condensed coupling of the handle: G maps a rigid handle motion to its points' motion.
+        self.last_passes = passes
         rho = handle_points - handle_centre
         self._handle_lever = float(np.sqrt(np.einsum("ij,ij->i", rho, rho).max()))
-        g = np.zeros((self.rows, 3, 6))
-        g[:, [0, 1, 2], [0, 1, 2]] = 1.0
-        g[:, :, 3:] = -_skew(rho)
-        kg = handle_k @ g  # [rows, 3, 6]
-        coupling = np.zeros((n, 6))
-        coupling[self._handle_dofs] = -kg.reshape(-1, 6)
-        response, _ = lapack.dpbtrs(factor, coupling)
-        stiffness = np.einsum("rip,riq->pq", g, kg) - coupling.T @ response
-        # d(node positions)/d(handle motion) of the linearised step, for predict().
-        self._handle_response = np.zeros((self._n, 6))
-        self._handle_response[:n] = -response
-        self.handle_stiffness = 0.5 * (stiffness + stiffness.T)
-        tension = self.handle_tension(handle_points)
-        self.handle_wrench = np.concatenate([tension.sum(0), _cross(rho, tension).sum(0)])
+        self.handle_stiffness = stiffness
+        self.handle_wrench = wrench
 
     def step_energy(self, x: np.ndarray, start: np.ndarray, handle_points: np.ndarray, dt: float) -> float:
         """Energy whose minimiser is the backward Euler step from ``start``: springs, hooks,
         surface penalty and gravity at ``x``, plus the drag term ``c / (2 dt) |x - start|^2``."""
         p = self.params
-        a, b = self.link_nodes.T
-        tension, _, _ = self._springs(x[b] - x[a], self.rest_lengths, p.link_stiffness)
-        h_tension, _, _ = self._springs(x[self.handle_nodes] - handle_points, self.handle_rest_lengths,
-                                        p.link_stiffness, tension_only=False)
-        hooked = self.attached
-        hook_stretch = x[hooked] - self.anchors[hooked]
-        depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
-        moved = x - start
-        return self._energy(tension, h_tension, hook_stretch, depth, x, 0.5 * p.drag / dt * np.einsum("ij,ij->", moved, moved))
-
-    def _energy(self, tension, h_tension, hook_stretch, depth, x, drag_energy: float) -> float:
-        p = self.params
-        penetration = np.minimum(depth, 0.0)
-        return float(0.5 * (tension @ tension + h_tension @ h_tension) / p.link_stiffness
-                     + 0.5 * p.hook_stiffness * np.einsum("ij,ij->", hook_stretch, hook_stretch)
-                     + 0.5 * p.surface_stiffness * penetration @ penetration
-                     + p.node_mass * p.gravity * x[:, 2].sum() + drag_energy)
+        return float(kernels.step_energy(
+            np.ascontiguousarray(x, float), np.ascontiguousarray(start, float), p.drag / dt, self._link_a,
+            self._link_b, self.rest_lengths, self.handle_nodes, np.ascontiguousarray(handle_points, float),
+            self.handle_rest_lengths, self.attached, self.anchors, self.surface_points, self.normals,
+            p.link_stiffness, p.hook_stiffness, p.surface_stiffness, p.node_mass * p.gravity))
 
     def predict(self, handle_motion: np.ndarray) -> None:
         """Moves the nodes by the linear response to a rigid handle motion (translation, rotation
@@ -298,12 +167,10 @@ class Strip:
         by its handle cannot outrun it, but the linearisation of a nearly slack flap can (measured:
         10.7 mm of predicted node motion for a 2.6 mm handle move, which snapped the flap taut
         with a 210 N spike and cost the grasp)."""
-        moves = (self._handle_response @ handle_motion).reshape(-1, 3)
-        reach = np.linalg.norm(handle_motion[:3]) + np.linalg.norm(handle_motion[3:]) * self._handle_lever
-        largest = np.sqrt(np.einsum("ij,ij->i", moves, moves).max())
-        if largest > reach:
-            moves *= reach / largest
-        self.positions = self.positions + moves
+        positions = self.positions.copy()
+        kernels.predict(positions, self._handle_response, np.ascontiguousarray(handle_motion, float),
+                        self._handle_lever)
+        self.positions = positions
 
     def _active_dofs(self) -> int:
         window = self.params.window_columns
@@ -313,12 +180,6 @@ class Strip:
         first = attached_columns[0] if attached_columns.size else self.columns
         return 3 * self.rows * min(self.columns, first + window)
 
-    def handle_tension(self, handle_points: np.ndarray) -> np.ndarray:
-        """[rows, 3] force that each handle link exerts on the handle (toward the strip)."""
-        tension, unit, _ = self._springs(self.positions[self.handle_nodes] - handle_points,
-                                         self.handle_rest_lengths, self.params.link_stiffness, tension_only=False)
-        return tension[:, None] * unit
-
     def break_hooks(self) -> np.ndarray:
         """Breaks, for good, every attached hook stretched past its strength; returns their indices.
 
@@ -327,26 +188,14 @@ class Strip:
         the normal and ``hook_shear_break_length`` in the surface plane.
         """
         p = self.params
-        displacement = self.positions - self.anchors
-        normal = np.einsum("ij,ij->i", displacement, self.normals)
-        shear2 = np.square(displacement).sum(1) - normal ** 2
-        load = (np.maximum(normal, 0.0) / p.hook_break_length) ** 2 + shear2 / p.hook_shear_break_length ** 2
-        newly = self.attached & (load > 1.0)
-        self.attached &= ~newly
-        return np.flatnonzero(newly)
+        broken = np.empty(self.num_nodes, np.int64)
+        count = kernels.break_hooks(self.positions, self.anchors, self.normals, self.attached,
+                                    p.hook_break_length, p.hook_shear_break_length, broken)
+        return broken[:count]
 
     @property
     def finite(self) -> bool:
         return bool(np.isfinite(self.positions).all())
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """[..., 3, 3] cross-product matrices of [..., 3] vectors."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,417 @@
+"""Compiled kernels of the strip integrator (``strip.py``), written as plain loops for numba.
+
+Why compiled: a strip step works on a few hundred unknowns, so with numpy its cost is the ~60 array
+calls it takes (about 0.6 ms), not arithmetic. The same step as loops compiled by numba is several
+times faster. Everything here is a pure function of arrays and floats; :class:`velcro_rl.envs.strip.Strip`
+owns the state and documents the physics.
+
+Layouts:
+  * node ``i`` has dofs ``3 i .. 3 i + 2``; nodes are ordered column by column, so the step's matrix
+    is banded with half bandwidth ``kd = 3 * rows + 2``;
+  * a symmetric banded matrix is stored by rows of its lower triangle: ``band[i, m] = A[i, i - kd + m]``
+    (``m = kd`` is the diagonal). Its Cholesky factor ``L`` overwrites it in the same layout.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+# The banded algebra may reorder its sums (so they vectorise); no other fast-math licence, so NaN
+# still fails the positive-definiteness check.
+_ALGEBRA = dict(_JIT, fastmath={"reassoc", "contract"})
+
+# A link counts as taut (its stiffness enters the step's matrix) above this tension. A link at its
+# rest length is slack up to rounding, and its last bit must not decide the active set: it does not
+# move the step, but it shifts the handle's coupling stiffness by up to ~1 % (measured). 1e-8 N is a
+# stretch of 5e-13 m.
+TAUT_TENSION = 1e-8
+
+SINGULAR = 0
+"""strip_step's result when the step's matrix was not positive definite (a non-finite state): the
+caller flags divergence. Otherwise it returns how many active-set passes the step took (1-4)."""
+
+
+# ------------------------------------------------------------------------------------ banded algebra
+@njit(**_ALGEBRA)
+def banded_cholesky(band: np.ndarray, n: int) -> bool:
+    """Factors the leading ``n`` x ``n`` block in place (``A = L L^T``); False if not positive definite.
+
+    Right-looking: each column of ``L`` updates the trailing triangle with contiguous row updates
+    (about 1.4x faster here than dot products along rows)."""
+    kd = band.shape[1] - 1
+    column = np.empty(kd + 1)  # L[k + m, k] for m = 1..kd: a local copy that the compiler cannot alias
+    for k in range(n):
+        pivot = band[k, kd]
+        if not pivot > 0.0:  # also catches NaN
+            return False
+        pivot = math.sqrt(pivot)
+        band[k, kd] = pivot
+        last = min(kd, n - 1 - k)
+        for m in range(1, last + 1):
+            band[k + m, kd - m] /= pivot
+            column[m] = band[k + m, kd - m]
+        for m in range(1, last + 1):  # row k + m of the trailing triangle: A[k + m, k + j] -= L L
+            f = column[m]
+            row = band[k + m]
+            for j in range(1, m + 1):
+                row[j - m + kd] -= f * column[j]
+    return True
+
+
+@njit(**_ALGEBRA)
+def banded_solve(factor: np.ndarray, rhs: np.ndarray, n: int) -> None:
+    """Solves ``L L^T x = rhs`` in place for the leading ``n`` entries of the vector ``rhs``."""
+    kd = factor.shape[1] - 1
+    for i in range(n):  # L y = rhs
+        s = rhs[i]  # a local accumulator: rhs[i] and rhs[k] may alias for the compiler
+        for k in range(max(0, i - kd), i):
+            s -= factor[i, k - i + kd] * rhs[k]
+        rhs[i] = s / factor[i, kd]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = rhs[i]
+        for k in range(i + 1, min(n, i + kd + 1)):
+            s -= factor[k, i - k + kd] * rhs[k]
+        rhs[i] = s / factor[i, kd]
+
+
+@njit(**_ALGEBRA)
+def banded_solve6(factor: np.ndarray, rhs: np.ndarray, n: int) -> None:
+    """:func:`banded_solve` for six right-hand sides at once (``rhs`` [rows, 6], C order): six
+    independent accumulators per row keep the CPU's pipelines full, so this costs about one solve."""
+    kd = factor.shape[1] - 1
+    for i in range(n):
+        s0, s1, s2, s3, s4, s5 = rhs[i, 0], rhs[i, 1], rhs[i, 2], rhs[i, 3], rhs[i, 4], rhs[i, 5]
+        for k in range(max(0, i - kd), i):
+            f = factor[i, k - i + kd]
+            s0 -= f * rhs[k, 0]
+            s1 -= f * rhs[k, 1]
+            s2 -= f * rhs[k, 2]
+            s3 -= f * rhs[k, 3]
+            s4 -= f * rhs[k, 4]
+            s5 -= f * rhs[k, 5]
+        inv = 1.0 / factor[i, kd]
+        rhs[i, 0], rhs[i, 1], rhs[i, 2] = s0 * inv, s1 * inv, s2 * inv
+        rhs[i, 3], rhs[i, 4], rhs[i, 5] = s3 * inv, s4 * inv, s5 * inv
+    for i in range(n - 1, -1, -1):
+        s0, s1, s2, s3, s4, s5 = rhs[i, 0], rhs[i, 1], rhs[i, 2], rhs[i, 3], rhs[i, 4], rhs[i, 5]
+        for k in range(i + 1, min(n, i + kd + 1)):
+            f = factor[k, i - k + kd]
+            s0 -= f * rhs[k, 0]
+            s1 -= f * rhs[k, 1]
+            s2 -= f * rhs[k, 2]
+            s3 -= f * rhs[k, 3]
+            s4 -= f * rhs[k, 4]
+            s5 -= f * rhs[k, 5]
+        inv = 1.0 / factor[i, kd]
+        rhs[i, 0], rhs[i, 1], rhs[i, 2] = s0 * inv, s1 * inv, s2 * inv
+        rhs[i, 3], rhs[i, 4], rhs[i, 5] = s3 * inv, s4 * inv, s5 * inv
+
+
+# ------------------------------------------------------------------------------------ springs
+@njit(**_JIT)
+def _spring(dx, dy, dz, rest, stiffness, tension_only):
+    """Tension, unit vector and length of a spring along (dx, dy, dz)."""
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv = 1.0 / max(length, 1e-12)
+    tension = stiffness * (length - rest)
+    if tension_only and tension < 0.0:
+        tension = 0.0
+    return tension, dx * inv, dy * inv, dz * inv, length
+
+
+@njit(**_JIT)
+def _add_spring_block(band, kd, p, q, tension, ux, uy, uz, length, stiffness, sign_pq):
+    """Adds a spring's positive semi-definite stiffness block ``K`` between nodes ``p`` and ``q``:
+    ``+K`` on both diagonal blocks and ``sign_pq * K`` on the off-diagonal one (``q < 0``: a spring
+    to a fixed point, diagonal only)."""
+    geometric = max(tension, 0.0) / max(length, 1e-12)
+    axial = stiffness - geometric
+    u = (ux, uy, uz)
+    for r in range(3):
+        for c in range(3):
+            value = axial * u[r] * u[c] + (geometric if r == c else 0.0)
+            if c <= r:
+                band[3 * p + r, 3 * p + c - 3 * p - r + kd] += value
+                if q >= 0:
+                    band[3 * q + r, 3 * q + c - 3 * q - r + kd] += value
+            if q >= 0:  # lower triangle: row in the later node
+                hi, lo = (q, p) if q > p else (p, q)
+                band[3 * hi + r, 3 * lo + c - 3 * hi - r + kd] += sign_pq * value
+
+
+# ------------------------------------------------------------------------------------ the step
+@njit(**_JIT)
+def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
+                attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight):
+    """Energy whose minimiser is the backward Euler step from ``start`` (see ``Strip.step_energy``)."""
+    e = 0.0
+    for s in range(link_a.size):
+        a, b = link_a[s], link_b[s]
+        t, _, _, _, _ = _spring(x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2], rest[s], link_k, True)
+        e += 0.5 * t * t / link_k
+    for r in range(handle_nodes.size):
+        i = handle_nodes[r]
+        t, _, _, _, _ = _spring(x[i, 0] - handle_points[r, 0], x[i, 1] - handle_points[r, 1],
+                                x[i, 2] - handle_points[r, 2], handle_rest[r], link_k, False)
+        e += 0.5 * t * t / link_k
+    for i in range(x.shape[0]):
+        depth = 0.0
+        for c in range(3):
+            depth += (x[i, c] - surface_points[i, c]) * normals[i, c]
+            if attached[i]:
+                e += 0.5 * hook_k * (x[i, c] - anchors[i, c]) ** 2
+            e += 0.5 * drag_over_dt * (x[i, c] - start[i, c]) ** 2
+        if depth < 0.0:
+            e += 0.5 * surface_k * depth * depth
+        e += weight * x[i, 2]
+    return e
+
+
+@njit(**_JIT)
+def strip_step(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
+               attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight, drag,
+               slack_tolerance, max_node_step, line_search_above, line_search_steps,
+               out_positions, out_response, out_stiffness, out_wrench, band):
+    """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
+
+    Solves the leading ``n`` dofs (the rest stay put), writes the new node positions, the handle's
+    condensed coupling (``out_stiffness`` [6, 6], ``out_wrench`` [6], ``out_response`` [3N, 6], the
+    nodes' linear response to each of the 6 handle motions) and returns the number of active-set
+    passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
+    ([3N, kd + 1]). The physics is documented in :class:`velcro_rl.envs.strip.Strip`.
+    """
+    nodes = x.shape[0]
+    ndof = 3 * nodes
+    kd = band.shape[1] - 1
+    links = link_a.size
+    rows = handle_nodes.size
+    drag_over_dt = drag / dt
+
+    # Forces at x: links (tension-only), handle links (both ways), hooks, surface penalty, gravity.
+    force = np.zeros(ndof)
+    tension = np.empty(links)
+    unit = np.empty((links, 3))
+    length = np.empty(links)
+    for s in range(links):
+        a, b = link_a[s], link_b[s]
+        t, ux, uy, uz, ln = _spring(x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2], rest[s], link_k, True)
+        tension[s], length[s] = t, ln
+        unit[s, 0], unit[s, 1], unit[s, 2] = ux, uy, uz
+        for c in range(3):
+            force[3 * a + c] += t * unit[s, c]
+            force[3 * b + c] -= t * unit[s, c]
+    h_tension = np.empty(rows)
+    h_unit = np.empty((rows, 3))
+    h_length = np.empty(rows)
+    for r in range(rows):
+        i = handle_nodes[r]
+        t, ux, uy, uz, ln = _spring(x[i, 0] - handle_points[r, 0], x[i, 1] - handle_points[r, 1],
+                                    x[i, 2] - handle_points[r, 2], handle_rest[r], link_k, False)
+        h_tension[r], h_length[r] = t, ln
+        h_unit[r, 0], h_unit[r, 1], h_unit[r, 2] = ux, uy, uz
+        for c in range(3):
+            force[3 * i + c] -= t * h_unit[r, c]
+    depth = np.empty(nodes)
+    for i in range(nodes):
+        force[3 * i + 2] -= weight
+        d = 0.0
+        for c in range(3):
+            d += (x[i, c] - surface_points[i, c]) * normals[i, c]
+        depth[i] = d
+        for c in range(3):
+            if attached[i]:
+                force[3 * i + c] -= hook_k * (x[i, c] - anchors[i, c])
+            if d < 0.0:
+                force[3 * i + c] -= surface_k * d * normals[i, c]
+
+    # Matrix c/dt + H (positive semi-definite part of the Hessian), re-solved with links the step
+    # overstretched counted taut and nodes it pushed through the surface held on it (an active-set
+    # iteration, rarely more than one pass; both only add stiffness, never force).
+    active = tension > TAUT_TENSION
+    on_surface = depth < 0.0
+    delta = np.empty(ndof)
+    positions = out_positions
+    passes = 0
+    for _ in range(4):
+        passes += 1
+        band[:] = 0.0
+        for s in range(links):
+            if active[s]:
+                _add_spring_block(band, kd, link_a[s], link_b[s], tension[s], unit[s, 0], unit[s, 1], unit[s, 2],
+                                  length[s], link_k, -1.0)
+        for r in range(rows):
+            _add_spring_block(band, kd, handle_nodes[r], -1, h_tension[r], h_unit[r, 0], h_unit[r, 1], h_unit[r, 2],
+                              h_length[r], link_k, 0.0)
+        for i in range(nodes):
+            if on_surface[i]:
+                for r in range(3):
+                    for c in range(r + 1):
+                        band[3 * i + r, c - r + kd] += surface_k * normals[i, r] * normals[i, c]
+            for c in range(3):
+                band[3 * i + c, kd] += drag_over_dt + (hook_k if attached[i] else 0.0)
+        if not banded_cholesky(band, n):
+            return SINGULAR
+        delta[:n] = force[:n]
+        banded_solve(band, delta, n)
+        positions[:] = x
+        for j in range(n):
+            positions[j // 3, j % 3] += delta[j]
+        changed = False
+        for s in range(links):
+            if not active[s]:
+                a, b = link_a[s], link_b[s]
+                _, _, _, _, ln = _spring(positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1],
+                                         positions[b, 2] - positions[a, 2], rest[s], link_k, True)
+                if ln > rest[s] + slack_tolerance:
+                    active[s] = True
+                    changed = True
+        for i in range(nodes):
+            if not on_surface[i]:
+                d = 0.0
+                for c in range(3):
+                    d += (positions[i, c] - surface_points[i, c]) * normals[i, c]
+                if d < -slack_tolerance:
+                    on_surface[i] = True
+                    changed = True
+        if not changed:
+            break
+
+    # Trust region and backtracking line search on the (convex, bar the handle links) step energy:
+    # they keep a bad linearisation, e.g. just after hooks let go, from throwing the strip.
+    largest = 0.0
+    slope = 0.0
+    for j in range(n):
+        largest = max(largest, abs(delta[j]))
+        slope -= force[j] * delta[j]
+    scale = min(1.0, max_node_step / largest) if largest > 0.0 else 1.0
+    if largest > line_search_above:
+        energy0 = step_energy(x, x, 0.0, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
+                              attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight)
+        for _ in range(line_search_steps):
+            positions[:] = x
+            for j in range(n):
+                positions[j // 3, j % 3] += scale * delta[j]
+            energy = step_energy(positions, x, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points,
+                                 handle_rest, attached, anchors, surface_points, normals, link_k, hook_k,
+                                 surface_k, weight)
+            if energy <= energy0 + 1e-4 * scale * slope:
+                break
+            scale *= 0.5
+    elif scale < 1.0:
+        positions[:] = x
+        for j in range(n):
+            positions[j // 3, j % 3] += scale * delta[j]
+
+    # Condensed coupling of the handle. G_r = [I, -skew(rho_r)] maps a rigid handle motion
+    # (translation, rotation vector about handle_centre) to the motion of attachment point r;
+    # K_r is the handle link's stiffness block. Eliminating the strip's dofs from the step's system
+    # leaves a 6x6 stiffness: sum_r G_r^T K_r G_r - C^T A^-1 C, with C = -K_r G_r at node r's dofs.
+    coupling = out_response  # [3N, 6]: C, then A^-1 C, then the node response -A^-1 C
+    coupling[:] = 0.0
+    stiffness = np.zeros((6, 6))
+    for r in range(rows):
+        rho = handle_points[r] - handle_centre
+        g = np.zeros((3, 6))
+        for c in range(3):
+            g[c, c] = 1.0
+        g[0, 4], g[0, 5] = rho[2], -rho[1]  # -skew(rho)
+        g[1, 3], g[1, 5] = -rho[2], rho[0]
+        g[2, 3], g[2, 4] = rho[1], -rho[0]
+        geometric = max(h_tension[r], 0.0) / max(h_length[r], 1e-12)
+        kg = np.zeros((3, 6))
+        for i in range(3):
+            for j in range(3):
+                k_ij = (link_k - geometric) * h_unit[r, i] * h_unit[r, j] + (geometric if i == j else 0.0)
+                for q in range(6):
+                    kg[i, q] += k_ij * g[j, q]
+        for p in range(6):
+            for q in range(6):
+                for i in range(3):
+                    stiffness[p, q] += g[i, p] * kg[i, q]
+        node = handle_nodes[r]
+        for c in range(3):
+            for q in range(6):
+                coupling[3 * node + c, q] = -kg[c, q]
+    # C is zero outside the handle nodes' dofs, so C^T A^-1 C needs only those entries of A^-1 C.
+    handle_dofs = np.empty(3 * rows, np.int64)
+    for r in range(rows):
+        for c in range(3):
+            handle_dofs[3 * r + c] = 3 * handle_nodes[r] + c
+    c_handle = np.empty((6, 3 * rows))
+    for q in range(6):
+        for j in range(3 * rows):
+            c_handle[q, j] = coupling[handle_dofs[j], q]
+    banded_solve6(band, coupling, n)
+    for p in range(6):
+        for q in range(6):
+            for j in range(3 * rows):
+                stiffness[p, q] -= c_handle[p, j] * coupling[handle_dofs[j], q]
+    coupling *= -1.0  # d(node positions)/d(handle motion) of the linearised step
+    for i in range(6):
+        for j in range(6):
+            out_stiffness[i, j] = 0.5 * (stiffness[i, j] + stiffness[j, i])
+
+    # Wrench on the handle (about handle_centre) from its links at the new positions.
+    out_wrench[:] = 0.0
+    for r in range(rows):
+        i = handle_nodes[r]
+        t, ux, uy, uz, _ = _spring(positions[i, 0] - handle_points[r, 0], positions[i, 1] - handle_points[r, 1],
+                                   positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, False)
+        fx, fy, fz = t * ux, t * uy, t * uz
+        rx, ry, rz = (handle_points[r, 0] - handle_centre[0], handle_points[r, 1] - handle_centre[1],
+                      handle_points[r, 2] - handle_centre[2])
+        out_wrench[0] += fx
+        out_wrench[1] += fy
+        out_wrench[2] += fz
+        out_wrench[3] += ry * fz - rz * fy
+        out_wrench[4] += rz * fx - rx * fz
+        out_wrench[5] += rx * fy - ry * fx
+    return passes
+
+
+@njit(**_JIT)
+def predict(positions, response, motion, lever):
+    """Adds the linear response to a rigid handle motion, capped so that no node moves further than
+    the handle's attachment points can (see ``Strip.predict``)."""
+    nodes = positions.shape[0]
+    moves = np.zeros(3 * nodes)
+    for q in range(6):
+        for j in range(3 * nodes):
+            moves[j] += response[j, q] * motion[q]
+    reach = math.sqrt(motion[0] ** 2 + motion[1] ** 2 + motion[2] ** 2) \
+        + math.sqrt(motion[3] ** 2 + motion[4] ** 2 + motion[5] ** 2) * lever
+    largest = 0.0
+    for i in range(nodes):
+        largest = max(largest, moves[3 * i] ** 2 + moves[3 * i + 1] ** 2 + moves[3 * i + 2] ** 2)
+    largest = math.sqrt(largest)
+    scale = reach / largest if largest > reach else 1.0
+    for i in range(nodes):
+        for c in range(3):
+            positions[i, c] += scale * moves[3 * i + c]
+
+
+@njit(**_JIT)
+def break_hooks(positions, anchors, normals, attached, normal_break, shear_break, out_broken):
+    """Breaks every attached hook whose displacement left the strength ellipsoid; writes their indices
+    into ``out_broken`` and returns how many."""
+    count = 0
+    for i in range(positions.shape[0]):
+        if not attached[i]:
+            continue
+        normal = 0.0
+        total = 0.0
+        for c in range(3):
+            d = positions[i, c] - anchors[i, c]
+            normal += d * normals[i, c]
+            total += d * d
+        shear2 = total - normal * normal
+        load = (max(normal, 0.0) / normal_break) ** 2 + shear2 / shear_break ** 2
+        if load > 1.0:
+            attached[i] = False
+            out_broken[count] = i
+            count += 1
+    return count
