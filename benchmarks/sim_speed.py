@@ -119,19 +119,22 @@ def measure_case(case: int, args) -> dict:
         repeat_medians.append(float(np.median(actions)))
         all_actions.extend(actions)
 
-    # Instrumented pass: count and time MuJoCo steps and strip solves inside actions.
+    # Instrumented pass: count and time MuJoCo steps and strip solves inside actions. MuJoCo steps run
+    # in compiled batches (``_advance(steps)``, the strip coupling included); older code stepped one at
+    # a time (``_mujoco_step``), which is timed the same way so old and new can be compared.
     ph = env.physics
     counts = {"mj": 0, "strip": 0}
     strip_times = []
     mj_times = []
-    original_mj = ph._mujoco_step if hasattr(ph, "_mujoco_step") else None
+    mj_name = "_advance" if hasattr(ph, "_advance") else "_mujoco_step"
+    original_mj = getattr(ph, mj_name)
     original_strip = ph.strip.step
 
-    def timed_mj():
+    def timed_mj(*a, **k):
         t = time.perf_counter()
-        original_mj()
+        original_mj(*a, **k)
         mj_times.append(time.perf_counter() - t)
-        counts["mj"] += 1
+        counts["mj"] += a[0] if mj_name == "_advance" else 1
 
     def timed_strip(*a, **k):
         t = time.perf_counter()
@@ -139,19 +142,23 @@ def measure_case(case: int, args) -> dict:
         strip_times.append(time.perf_counter() - t)
         counts["strip"] += 1
 
+    def instrument(on: bool) -> None:
+        if on:
+            setattr(ph, mj_name, timed_mj)
+            ph.strip.step = timed_strip
+        else:  # no counting inside reset/grasp
+            ph.__dict__.pop(mj_name, None)
+            ph.strip.__dict__.pop("step", None)
+
     ts = env.reset()
     instr_actions, instr_wall = 0, 0.0
-    if original_mj is not None:
-        ph._mujoco_step = timed_mj
-    ph.strip.step = timed_strip
+    instrument(True)
     try:
         for _ in range(args.instrumented_actions):
             if ts.last():
-                del ph._mujoco_step, ph.strip.step  # no counting inside reset/grasp
+                instrument(False)
                 ts = env.reset()
-                if original_mj is not None:
-                    ph._mujoco_step = timed_mj
-                ph.strip.step = timed_strip
+                instrument(True)
             before = dict(counts), len(mj_times), len(strip_times)
             t0 = time.perf_counter()
             ts = env.step(int(rng.integers(6)))
@@ -163,8 +170,7 @@ def measure_case(case: int, args) -> dict:
             instr_wall += elapsed
             instr_actions += 1
     finally:
-        ph.__dict__.pop("_mujoco_step", None)
-        ph.strip.__dict__.pop("step", None)
+        instrument(False)
 
     # mj_step alone on a copy of a holding state: a fresh episode's first geometry of the set after one
     # +z primitive (tab in the fingers, foot just off the surface), not whatever state the random

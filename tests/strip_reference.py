@@ -20,6 +20,14 @@ class ReferenceStrip(Strip):
     def step(self, handle_points, handle_centre, dt):
         self._step(np.asarray(handle_points, float), np.asarray(handle_centre, float), dt)
 
+    def _active_dofs(self) -> int:
+        window = self.params.window_columns
+        if window <= 0:
+            return self._n
+        attached_columns = np.flatnonzero(self.attached.reshape(self.columns, self.rows).any(1))
+        first = attached_columns[0] if attached_columns.size else self.columns
+        return 3 * self.rows * min(self.columns, first + window)
+
     def _build_scatter_indices(self) -> None:
         """Flat indices into LAPACK's upper banded storage for every Hessian entry we assemble."""
         n, kd = self._n, self._kd

@@ -319,3 +319,50 @@ def test_compiled_strip_step_matches_the_numpy_reference(geometry):
         broken = [strip.break_hooks() for strip in strips]
         np.testing.assert_array_equal(*broken)
     assert not compiled.attached[: 3 * params.rows].any()  # the pulls did peel
+
+
+def test_fingertip_wrenches_match_mujocos_contact_forces():
+    """The compiled fingertip reading agrees with MuJoCo's own ``mj_contactForce`` on a held, pulled
+    tab: summed per pad, rotated to the world frame, torque about each fingertip site."""
+    import mujoco
+
+    env = load(Geometry("flat"))
+    env.reset()
+    env.step(PULL_UP)
+    physics = env.physics
+    model, data = physics.model.ptr, physics.data.ptr
+    expected = np.zeros((2, 6))
+    local = np.zeros(6)
+    for i in range(data.ncon):
+        contact = data.contact[i]
+        sides = physics._pad_side[contact.geom]
+        if contact.efc_address < 0 or (sides < 0).all():
+            continue
+        mujoco.mj_contactForce(model, data, i, local)
+        force = contact.frame.reshape(3, 3).T @ local[:3]  # acts on geom2
+        side, sign = (sides[1], 1.0) if sides[1] >= 0 else (sides[0], -1.0)
+        lever = contact.pos - data.site_xpos[physics._fingertips[side]]
+        expected[side] += sign * np.concatenate([force, np.cross(lever, force)])
+    wrenches = physics.fingertip_wrenches()
+    assert np.abs(expected[:, :3]).sum(1).min() > 1.0  # both pads squeeze the tab
+    np.testing.assert_allclose(wrenches, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_compiled_handle_motion_matches_mujocos_quaternion_functions():
+    import mujoco
+
+    from velcro_rl.envs import mujoco_kernels
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        origin_quat = rng.normal(size=4)
+        origin_quat /= np.linalg.norm(origin_quat)
+        qpos = np.concatenate([rng.normal(size=7), rng.normal(size=3)])
+        qpos[3:7] /= np.linalg.norm(qpos[3:7])
+        origin = rng.normal(size=3)
+        motion = np.empty(6)
+        mujoco_kernels.handle_motion(qpos, 0, origin, origin_quat, motion)
+        body, world = np.empty(3), np.empty(3)
+        mujoco.mju_subQuat(body, qpos[3:7], origin_quat)
+        mujoco.mju_rotVecQuat(world, body, origin_quat)
+        np.testing.assert_allclose(motion, np.concatenate([qpos[:3] - origin, world]), rtol=0, atol=1e-12)

@@ -7,8 +7,9 @@ import mujoco
 from dm_control.mujoco import engine
 
 from velcro_rl.envs import model as model_lib
+from velcro_rl.envs import mujoco_kernels as kernels
 from velcro_rl.envs.geometry import Geometry
-from velcro_rl.envs.strip import Strip, _cross
+from velcro_rl.envs.strip import Strip
 
 # MuJoCo's warnings for a blown-up state (it resets the state itself when they fire).
 _BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -82,7 +83,8 @@ class VelcroPhysics(engine.Physics):
         self._pad_side[self._pads] = (0, 1)
         self._table_geoms = {"box": m.geom("table_box").id, "cylinder": m.geom("table_cylinder").id}
         self.strip: Strip | None = None
-        self._trajectory = np.zeros((0, 3))
+        self._no_trajectory = np.zeros((0, 3))
+        self._trajectory = self._no_trajectory
         self._step_in_move = 0
         self._steps_since_strip = 0
         self.tactile_samples: list[np.ndarray] = []
@@ -156,7 +158,7 @@ class VelcroPhysics(engine.Physics):
         for k in range(total):
             force = self.params.grip_force * min(1.0, (k + 1) / ramp_steps)
             self.data.ctrl[self._grip_ids] = force
-            self._mujoco_step()
+            self._advance(1, hold_servos=True)
             if (k + 1) % self.strip_interval == 0:
                 self._refresh_strip(dt * self.strip_interval)
         self.tactile_samples = []
@@ -185,38 +187,40 @@ class VelcroPhysics(engine.Physics):
         Never raises on divergence: it sets :attr:`diverged` and stops, so the task can end the
         episode with a flag. It also stops once the tab has left the fingers.
         """
-        for _ in range(nstep):
+        remaining = nstep
+        while remaining > 0:
             if self.diverged or self._hold_lost:
                 return
-            k = min(self._step_in_move, len(self._trajectory) - 1)
-            if k >= 0:
-                self._raw_data.ctrl[self._servo_ids] = self._trajectory[k]
-            self._mujoco_step()
-            self._step_in_move += 1
-            # Counted across moves, so strip steps stay evenly spaced when a move's length is not a
+            # Run MuJoCo up to the next event: a strip step or a tactile sample. Strip steps are
+            # counted across moves, so they stay evenly spaced when a move's length is not a
             # multiple of the interval.
-            self._steps_since_strip += 1
+            steps = min(remaining, self.strip_interval - self._steps_since_strip,
+                        self.substeps - self._step_in_move % self.substeps)
+            self._advance(steps)
+            remaining -= steps
+            self._step_in_move += steps
+            self._steps_since_strip += steps
             if self._steps_since_strip == self.strip_interval:
                 self._refresh_strip(self.timestep() * self.strip_interval)
             if self._step_in_move % self.substeps == 0:
                 self.tactile_samples.append(self.fingertip_wrenches().ravel())
                 self._hold_lost = not self.holding()
 
+    def _advance(self, steps: int, hold_servos: bool = False) -> None:
+        """``steps`` MuJoCo steps along the planned move (servo targets unchanged with
+        ``hold_servos``), with the strip's linearised pull on the handle (compiled loop)."""
+        d = self._raw_data
+        kernels.advance(self._raw_model._address, d._address, steps, self._step_in_move,
+                        self._no_trajectory if hold_servos else self._trajectory, d.ctrl, self._servo_ids,
+                        d.qpos, self._handle_qpos, self._coupling_origin, self._coupling_quat,
+                        self._coupling_wrench, self._coupling_stiffness, d.xfrc_applied[self._handle_body])
+
     def _handle_motion(self) -> np.ndarray:
         """[6] rigid motion of the handle since the last strip step: translation, rotation vector."""
-        q = self._handle_qpos
-        qpos = self._raw_data.qpos
         motion = np.empty(6)
-        motion[:3] = qpos[q:q + 3] - self._coupling_origin
-        rotation = np.empty(3)
-        mujoco.mju_subQuat(rotation, qpos[q + 3:q + 7], self._coupling_quat)
-        mujoco.mju_rotVecQuat(motion[3:], rotation, self._coupling_quat)
+        kernels.handle_motion(self._raw_data.qpos, self._handle_qpos, self._coupling_origin, self._coupling_quat,
+                              motion)
         return motion
-
-    def _mujoco_step(self) -> None:
-        d = self._raw_data
-        d.xfrc_applied[self._handle_body] = self._coupling_wrench - self._coupling_stiffness @ self._handle_motion()
-        mujoco.mj_step(self._raw_model, d)
 
     def _check_warnings(self) -> None:
         """Flags divergence if MuJoCo raised a bad-state warning (its counters are sticky, so this
@@ -261,13 +265,8 @@ class VelcroPhysics(engine.Physics):
         translation, body-frame rotation), which keeps the coupling stable at any stiffness.
         """
         q = self._handle_qpos
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, self._raw_data.qpos[q + 3:q + 7])
-        transform = np.eye(6)
-        transform[3:, 3:] = rot.reshape(3, 3)
-        stiffness = transform.T @ self._coupling_stiffness @ transform
-        damping = self.timestep() * np.abs(stiffness).sum(1)
-        self._raw_model.dof_damping[self._handle_dof:self._handle_dof + 6] = damping
+        kernels.coupling_damping(self._coupling_stiffness, self._raw_data.qpos[q + 3:q + 7], self.timestep(),
+                                 self._raw_model.dof_damping[self._handle_dof:self._handle_dof + 6])
 
     # ------------------------------------------------------------------ rendering
     def render(self, *args, scene_callback=None, **kwargs):
@@ -323,26 +322,10 @@ class VelcroPhysics(engine.Physics):
         d = self._raw_data
         out = np.zeros((2, 6))
         ncon = d.ncon
-        if ncon == 0:
-            return out
-        contact = d.contact
-        geoms = contact.geom[:ncon]
-        address = contact.efc_address[:ncon]
-        # +1 where the pad is geom2 (MuJoCo's contact force acts on geom2), -1 where it is geom1.
-        side2, side1 = self._pad_side[geoms[:, 1]], self._pad_side[geoms[:, 0]]
-        rows = np.flatnonzero(((side1 >= 0) | (side2 >= 0)) & (address >= 0))
-        if rows.size == 0:
-            return out
-        sign = np.where(side2[rows] >= 0, 1.0, -1.0)
-        side = np.where(side2[rows] >= 0, side2[rows], side1[rows])
-        # Elliptic cones: the first three rows are the normal and the two tangential forces.
-        local = d.efc_force[address[rows, None] + np.arange(3)]
-        forces = sign[:, None] * np.einsum("ci,cij->cj", local, contact.frame[rows].reshape(-1, 3, 3))
-        torques = _cross(contact.pos[rows] - d.site_xpos[self._fingertips[side]], forces)
-        for k in (0, 1):
-            mine = side == k
-            out[k, :3] = forces[mine].sum(0)
-            out[k, 3:] = torques[mine].sum(0)
+        if ncon:
+            contact = d.contact
+            kernels.fingertip_wrenches(ncon, contact.geom, contact.efc_address, contact.frame, contact.pos,
+                                       d.efc_force, d.site_xpos, self._pad_side, self._fingertips, out)
         return out
 
     def finger_travel(self) -> np.ndarray:

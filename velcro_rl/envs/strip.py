@@ -133,7 +133,7 @@ class Strip:
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
         passes = kernels.strip_step(
-            self.positions, self._active_dofs(), dt, self._link_a, self._link_b, self.rest_lengths,
+            self.positions, self.params.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
             self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.anchors,
             self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, p.surface_stiffness,
             p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step, self._line_search_above,
@@ -167,18 +167,8 @@ class Strip:
         by its handle cannot outrun it, but the linearisation of a nearly slack flap can (measured:
         10.7 mm of predicted node motion for a 2.6 mm handle move, which snapped the flap taut
         with a 210 N spike and cost the grasp)."""
-        positions = self.positions.copy()
-        kernels.predict(positions, self._handle_response, np.ascontiguousarray(handle_motion, float),
+        kernels.predict(self.positions, self._handle_response, np.ascontiguousarray(handle_motion, float),
                         self._handle_lever)
-        self.positions = positions
-
-    def _active_dofs(self) -> int:
-        window = self.params.window_columns
-        if window <= 0:
-            return self._n
-        attached_columns = np.flatnonzero(self.attached.reshape(self.columns, self.rows).any(1))
-        first = attached_columns[0] if attached_columns.size else self.columns
-        return 3 * self.rows * min(self.columns, first + window)
 
     def break_hooks(self) -> np.ndarray:
         """Breaks, for good, every attached hook stretched past its strength; returns their indices.

@@ -172,13 +172,28 @@ def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, hand
 
 
 @njit(**_JIT)
-def strip_step(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
+def solved_dofs(attached, rows, window_columns):
+    """Unknowns a step solves for: the peeled columns plus ``window_columns`` attached ones (all of
+    them if ``window_columns`` <= 0); the nodes beyond stay at their anchors."""
+    ndof = 3 * attached.size
+    if window_columns <= 0:
+        return ndof
+    first = attached.size // rows  # first column with a hook attached
+    for i in range(attached.size):
+        if attached[i]:
+            first = i // rows
+            break
+    return min(ndof, 3 * rows * (first + window_columns))
+
+
+@njit(**_JIT)
+def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
                attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight, drag,
                slack_tolerance, max_node_step, line_search_above, line_search_steps,
                out_positions, out_response, out_stiffness, out_wrench, band):
     """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
 
-    Solves the leading ``n`` dofs (the rest stay put), writes the new node positions, the handle's
+    Solves the leading dofs (see :func:`solved_dofs`; the rest stay put), writes the new node positions, the handle's
     condensed coupling (``out_stiffness`` [6, 6], ``out_wrench`` [6], ``out_response`` [3N, 6], the
     nodes' linear response to each of the 6 handle motions) and returns the number of active-set
     passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
@@ -189,6 +204,7 @@ def strip_step(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, hand
     kd = band.shape[1] - 1
     links = link_a.size
     rows = handle_nodes.size
+    n = solved_dofs(attached, rows, window_columns)
     drag_over_dt = drag / dt
 
     # Forces at x: links (tension-only), handle links (both ways), hooks, surface penalty, gravity.

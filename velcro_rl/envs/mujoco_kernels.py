@@ -1,0 +1,141 @@
+"""Compiled inner loops of :class:`velcro_rl.envs.physics.VelcroPhysics` (numba).
+
+Between two strip steps the physics runs several MuJoCo steps, and before each one it sets the
+servo targets and applies the strip's linearised pull to the handle. In Python that bookkeeping cost
+about as much as a quarter of ``mj_step`` itself; here the whole run of steps is one compiled loop
+that calls MuJoCo's C library directly (the same ``libmujoco`` the ``mujoco`` bindings use, on the
+same ``mjModel``/``mjData`` pointers).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import llvmlite.binding as llvm
+import mujoco
+import numpy as np
+from numba import njit, types
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+def _load_mujoco_library() -> None:
+    """Makes the symbols of MuJoCo's shared library (shipped beside the Python bindings in the
+    ``mujoco`` package) known to numba's linker, so compiled code can call them and still be cached."""
+    folder = os.path.dirname(mujoco.__file__)
+    for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+        found = sorted(glob.glob(os.path.join(folder, pattern)))
+        if found:
+            llvm.load_library_permanently(found[0])
+            return
+    raise ImportError(f"velcro_rl needs MuJoCo's shared library beside its Python bindings, found none in {folder}")
+
+
+_load_mujoco_library()
+_pointers2 = types.void(types.voidptr, types.voidptr)
+_pointers3 = types.void(types.voidptr, types.voidptr, types.voidptr)
+_mj_step = types.ExternalFunction("mj_step", _pointers2)  # (const mjModel*, mjData*)
+_mju_subQuat = types.ExternalFunction("mju_subQuat", _pointers3)  # (res[3], qa[4], qb[4])
+_mju_rotVecQuat = types.ExternalFunction("mju_rotVecQuat", _pointers3)  # (res[3], vec[3], quat[4])
+_mju_quat2Mat = types.ExternalFunction("mju_quat2Mat", _pointers2)  # (res[9], quat[4])
+
+
+@njit(**_JIT)
+def handle_motion(qpos, handle_qpos, origin, origin_quat, out):
+    """Writes into ``out`` [6] the handle's rigid motion since (``origin``, ``origin_quat``): the
+    translation of its free joint and its rotation vector in the world frame."""
+    for c in range(3):
+        out[c] = qpos[handle_qpos + c] - origin[c]
+    body_rotation = np.empty(3)
+    world_rotation = np.empty(3)
+    quat = qpos[handle_qpos + 3:handle_qpos + 7]
+    _mju_subQuat(body_rotation.ctypes.data, quat.ctypes.data, origin_quat.ctypes.data)
+    _mju_rotVecQuat(world_rotation.ctypes.data, body_rotation.ctypes.data, origin_quat.ctypes.data)
+    for c in range(3):
+        out[3 + c] = world_rotation[c]
+
+
+@njit(**_JIT)
+def advance(model, data, steps, first_step, trajectory, ctrl, servo_ids, qpos, handle_qpos, origin, origin_quat,
+            wrench, stiffness, xfrc):
+    """Runs ``steps`` MuJoCo steps (``model``/``data``: ``mjModel*``/``mjData*`` addresses).
+
+    Before step ``s`` the servo targets ``ctrl[servo_ids]`` become row ``first_step + s`` of
+    ``trajectory`` (its last row once past the end; nothing if it is empty), and the handle's
+    applied wrench ``xfrc`` [6] becomes ``wrench - stiffness @ motion``, ``motion`` being the
+    handle's rigid motion since (``origin``, ``origin_quat``). ``ctrl``, ``qpos`` and ``xfrc`` are
+    views of the same ``mjData``.
+    """
+    motion = np.empty(6)
+    last = trajectory.shape[0] - 1
+    for s in range(steps):
+        k = min(first_step + s, last)
+        if k >= 0:
+            for c in range(3):
+                ctrl[servo_ids[c]] = trajectory[k, c]
+        handle_motion(qpos, handle_qpos, origin, origin_quat, motion)
+        for i in range(6):
+            force = wrench[i]
+            for j in range(6):
+                force -= stiffness[i, j] * motion[j]
+            xfrc[i] = force
+        _mj_step(model, data)
+
+
+@njit(**_JIT)
+def fingertip_wrenches(ncon, geom, efc_address, frame, pos, efc_force, site_xpos, pad_side, fingertips, out):
+    """Writes into ``out`` [2, 6] the force and torque (about each fingertip site) that contacts
+    exert on the two pads, world frame, from MuJoCo's contact arrays.
+
+    ``pad_side[geom id]`` is 0 or 1 for the pads, -1 otherwise. MuJoCo's contact force acts on
+    ``geom[1]``, so a pad that is ``geom[0]`` feels its opposite. Elliptic cones: the first three
+    rows of a contact's constraint force are its normal and two tangential components, along the
+    rows of its ``frame``.
+    """
+    out[:] = 0.0
+    for i in range(ncon):
+        address = efc_address[i]
+        side1, side2 = pad_side[geom[i, 0]], pad_side[geom[i, 1]]
+        if address < 0 or (side1 < 0 and side2 < 0):
+            continue
+        sign, side = (1.0, side2) if side2 >= 0 else (-1.0, side1)
+        tip = fingertips[side]
+        lever = np.empty(3)
+        force = np.empty(3)
+        for c in range(3):
+            force[c] = sign * (efc_force[address] * frame[i, c] + efc_force[address + 1] * frame[i, 3 + c]
+                               + efc_force[address + 2] * frame[i, 6 + c])
+            lever[c] = pos[i, c] - site_xpos[tip, c]
+        out[side, 0] += force[0]
+        out[side, 1] += force[1]
+        out[side, 2] += force[2]
+        out[side, 3] += lever[1] * force[2] - lever[2] * force[1]
+        out[side, 4] += lever[2] * force[0] - lever[0] * force[2]
+        out[side, 5] += lever[0] * force[1] - lever[1] * force[0]
+
+
+
+@njit(**_JIT)
+def coupling_damping(stiffness, quat, dt, out):
+    """Writes into ``out`` [6] a diagonal bound of ``dt * K`` for the handle's free-joint dofs (world
+    translation, body-frame rotation): Gershgorin row sums of ``T^T K T``, ``T = diag(I, R(quat))``,
+    ``K`` the 6x6 coupling stiffness in world coordinates (see ``VelcroPhysics._set_coupling_damping``)."""
+    rotation = np.empty(9)
+    _mju_quat2Mat(rotation.ctypes.data, quat.ctypes.data)
+    transform = np.zeros((6, 6))
+    for c in range(3):
+        transform[c, c] = 1.0
+        for j in range(3):
+            transform[3 + c, 3 + j] = rotation[3 * c + j]
+    for i in range(6):
+        total = 0.0
+        for j in range(6):
+            value = 0.0  # (T^T K T)[i, j]
+            for a in range(6):
+                if transform[a, i] == 0.0:
+                    continue
+                for b in range(6):
+                    value += transform[a, i] * stiffness[a, b] * transform[b, j]
+            total += abs(value)
+        out[i] = dt * total
