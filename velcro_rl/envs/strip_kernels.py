@@ -40,10 +40,13 @@ caller flags divergence. Otherwise it returns how many active-set passes the ste
 def banded_cholesky(band: np.ndarray, n: int) -> bool:
     """Factors the leading ``n`` x ``n`` block in place (``A = L L^T``); False if not positive definite.
 
-    Right-looking: each column of ``L`` updates the trailing triangle with contiguous row updates
-    (about 1.4x faster here than dot products along rows)."""
+    Right-looking: column ``k`` of ``L`` updates the rows below it. Each row update runs over the
+    whole band (``kd + 1`` entries) against a zero-padded copy of the column, so every inner loop
+    has the same length; the extra terms are exact zeros. Measured here: 1.4x faster than the
+    same update over just the trailing triangle, 2x faster than dot products along rows.
+    """
     kd = band.shape[1] - 1
-    column = np.empty(kd + 1)  # L[k + m, k] for m = 1..kd: a local copy that the compiler cannot alias
+    column = np.zeros(2 * kd + 1)  # column[kd + m] = L[k + m, k] for m = 1..kd; zero elsewhere
     for k in range(n):
         pivot = band[k, kd]
         if not pivot > 0.0:  # also catches NaN
@@ -53,12 +56,15 @@ def banded_cholesky(band: np.ndarray, n: int) -> bool:
         last = min(kd, n - 1 - k)
         for m in range(1, last + 1):
             band[k + m, kd - m] /= pivot
-            column[m] = band[k + m, kd - m]
-        for m in range(1, last + 1):  # row k + m of the trailing triangle: A[k + m, k + j] -= L L
-            f = column[m]
+            column[kd + m] = band[k + m, kd - m]
+        for m in range(last + 1, kd + 1):
+            column[kd + m] = 0.0
+        for m in range(1, last + 1):
+            # Row k + m, band entry b is column k + m - kd + b: A[k + m, k + j] -= L[k + m, k] L[k + j, k].
+            f = column[kd + m]
             row = band[k + m]
-            for j in range(1, m + 1):
-                row[j - m + kd] -= f * column[j]
+            for b in range(kd + 1):
+                row[b] -= f * column[b + m]
     return True
 
 
