@@ -1,8 +1,8 @@
 """Compiled kernels of the strip integrator (``strip.py``), written as plain loops for numba.
 
 Why compiled: a strip step works on a few hundred unknowns, so with numpy its cost is the ~60 array
-calls it takes (about 0.6 ms), not arithmetic. The same step as loops compiled by numba is several
-times faster. Everything here is a pure function of arrays and floats; :class:`velcro_rl.envs.strip.Strip`
+calls it takes (about 0.56 ms), not arithmetic. The same step as loops compiled by numba takes
+about 0.10 ms (measured side by side, docs/simulator.md). Everything here is a pure function of arrays and floats; :class:`velcro_rl.envs.strip.Strip`
 owns the state and documents the physics.
 
 Layouts:
