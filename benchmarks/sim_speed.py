@@ -19,8 +19,9 @@ For each test case (its fixed test geometries, in order, one env for all of them
 * ``mj_step_us``: ``mujoco.mj_step(model, data)`` alone, on a copy of a holding state (reset, then one
   +z primitive; the strip coupling force frozen), median per call; and with noslip off as a diagnostic;
 * ``mujoco_steps_per_action`` and ``strip_solves_per_action``: counted in one instrumented pass (the
-  physics' ``_mujoco_step`` and the strip's ``step`` wrapped on the instance), and the median cost of one
-  strip solve (``strip_solve_ms``) and the shares of the action's time in MuJoCo steps and strip solves.
+  physics' compiled ``_advance(steps)`` loop, or ``_mujoco_step`` in code before it, and the strip's ``step``
+  wrapped on the instance), and the median cost of one strip solve (``strip_solve_ms``) and the shares of
+  the action's time in MuJoCo steps (with their coupling) and strip solves.
 
 Wall times on a shared, loaded machine overstate the cost; ``action_cpu_ms`` / ``episode_cpu_s`` /
 ``mj_step_cpu_us`` give the process CPU time of the same calls (the episode's reset scaled by the
