@@ -201,7 +201,7 @@ class VelcroPhysics(engine.Physics):
             self._step_in_move += steps
             self._steps_since_strip += steps
             if self._steps_since_strip == self.strip_interval:
-                self._refresh_strip(self.timestep() * self.strip_interval)
+                self._refresh_strip(self._raw_model.opt.timestep * self.strip_interval)
             if self._step_in_move % self.substeps == 0:
                 self.tactile_samples.append(self.fingertip_wrenches().ravel())
                 self._hold_lost = not self.holding()
@@ -265,7 +265,7 @@ class VelcroPhysics(engine.Physics):
         translation, body-frame rotation), which keeps the coupling stable at any stiffness.
         """
         q = self._handle_qpos
-        kernels.coupling_damping(self._coupling_stiffness, self._raw_data.qpos[q + 3:q + 7], self.timestep(),
+        kernels.coupling_damping(self._coupling_stiffness, self._raw_data.qpos[q + 3:q + 7], self._raw_model.opt.timestep,
                                  self._raw_model.dof_damping[self._handle_dof:self._handle_dof + 6])
 
     # ------------------------------------------------------------------ rendering
@@ -335,9 +335,10 @@ class VelcroPhysics(engine.Physics):
     def holding(self) -> bool:
         """False once the tab has left the fingers (they closed past it or it is far from the palm)."""
         # Holding, the pads press into the 6 mm tab by at most ~2 mm each; without it they meet.
-        closed = self.finger_travel().sum() > 1.6 * self.params.tab_half_size[1]
-        tab_offset = np.linalg.norm(self.data.xpos[self._handle_body] - self.data.site_xpos[self._grasp_site])
-        return not closed and tab_offset < 0.06
+        d = self._raw_data
+        closed = d.qpos[self._finger_qpos].sum() > 1.6 * self.params.tab_half_size[1]
+        offset = d.xpos[self._handle_body] - d.site_xpos[self._grasp_site]
+        return not closed and float(offset @ offset) < 0.06 ** 2
 
     def peeling_boundary(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True peeling boundary: centre point, outward surface normal, and the unit surface tangent
