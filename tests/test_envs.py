@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import dm_env
@@ -366,3 +367,50 @@ def test_compiled_handle_motion_matches_mujocos_quaternion_functions():
         mujoco.mju_subQuat(body, qpos[3:7], origin_quat)
         mujoco.mju_rotVecQuat(world, body, origin_quat)
         np.testing.assert_allclose(motion, np.concatenate([qpos[:3] - origin, world]), rtol=0, atol=1e-12)
+
+
+def test_stiffer_hooks_in_shear_hold_the_strip_closer_to_its_anchors():
+    """``hook_shear_stiffness`` stiffens the hooks in the surface plane only (their energy is
+    k_shear/2 |d|^2 in plane and k_hook/2 d^2 along the normal), so a pull along the surface moves the
+    attached nodes less than with isotropic hooks. Every step stays a descent step of its energy."""
+    params = ModelParams()
+    geometry = Geometry("flat", euler=(0.3, 0.0, 0.4))
+    anchors, normals, surface = strip_layout(geometry, params)
+    handle = handle_attachment_points(geometry, params)
+
+    def make(shear_stiffness):
+        return Strip(anchors, normals, surface, handle,
+                     dataclasses.replace(params, hook_shear_stiffness=shear_stiffness).strip_params())
+
+    # One node moved off its anchor: against isotropic hooks, the stiffer-in-shear ones add
+    # (k_shear - k_hook)/2 |d|^2 in the plane and nothing along the normal.
+    stiff, isotropic = make(2000.0), make(None)
+    node = 20 * params.rows
+    normal = stiff.normals[node]
+    in_plane = np.cross(normal, [0.0, 1.0, 0.0])
+    in_plane /= np.linalg.norm(in_plane)
+    for direction, extra in ((normal, 0.0), (in_plane, 0.5 * (2000.0 - params.hook_stiffness) * 0.003 ** 2)):
+        moved = stiff.anchors.copy()
+        moved[node] += 0.003 * direction
+        energies = [strip.step_energy(moved, moved, handle, 1.0) for strip in (stiff, isotropic)]
+        assert energies[0] - energies[1] == pytest.approx(extra, abs=1e-12)
+
+    def displacement(shear_stiffness, pull):
+        strip = make(shear_stiffness)
+        points = handle + pull
+        for _ in range(30):
+            start = strip.positions.copy()
+            before = strip.step_energy(start, start, points, 0.033)
+            strip.step(points, points.mean(0), 0.033)
+            assert strip.step_energy(strip.positions, start, points, 0.033) <= before + 1e-9
+        return np.abs(strip.positions - strip.anchors)[params.rows:].max()  # beyond the first column
+
+    # A chain of links on an elastic foundation: its end moves as 1 / sqrt(k_hook) (1 / sqrt(5) here;
+    # measured 0.51 on this discrete strip).
+    along = -0.004 * np.array(geometry.surface_frame(np.zeros(1), np.zeros(1))[1][0])
+    assert displacement(2000.0, along) < 0.6 * displacement(None, along)
+
+
+def test_invalid_hook_shear_stiffness_names_it():
+    with pytest.raises(ValueError, match="hook_shear_stiffness"):
+        load("flat", hook_shear_stiffness=-1.0)

@@ -47,6 +47,8 @@ class ModelParams:
     node_height: float = 0.003
     strip_mass: float = 0.04
     hook_stiffness: float = 400.0
+    hook_shear_stiffness: float | None = None
+    """N/m of a hook against a displacement in the surface plane; None: ``hook_stiffness`` (isotropic)."""
     hook_break_length: float = 0.01
     hook_shear_break_length: float = 0.05
     link_stiffness: float = 5.0e3
@@ -81,6 +83,9 @@ class ModelParams:
             value = getattr(self, field.name)
             if isinstance(value, float) and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ModelParams.{field.name} must be a positive finite number, got {value!r}")
+        shear = self.hook_shear_stiffness
+        if shear is not None and not (isinstance(shear, (int, float)) and math.isfinite(shear) and shear > 0):
+            raise ValueError(f"ModelParams.hook_shear_stiffness must be None or a positive finite number, got {shear!r}")
         if self.hook_break_length <= self.node_height:
             raise ValueError("ModelParams.hook_break_length must exceed node_height (pushes must not break hooks)")
         if self.timestep > 0.02:
@@ -89,7 +94,7 @@ class ModelParams:
     def strip_params(self) -> StripParams:
         """The strip integrator's parameters."""
         return StripParams(link_stiffness=self.link_stiffness, hook_stiffness=self.hook_stiffness,
-                           hook_break_length=self.hook_break_length,
+                           hook_shear_stiffness=self.hook_shear_stiffness, hook_break_length=self.hook_break_length,
                            hook_shear_break_length=self.hook_shear_break_length, surface_stiffness=self.surface_stiffness,
                            node_mass=self.strip_mass / self.num_hooks, drag=self.strip_drag)
 

@@ -42,6 +42,8 @@ class StripParams:
 
     link_stiffness: float = 2.0e4
     hook_stiffness: float = 400.0
+    hook_shear_stiffness: float | None = None
+    """Stiffness of a hook against displacement in the surface plane; None: ``hook_stiffness``."""
     hook_break_length: float = 0.01
     hook_shear_break_length: float = 0.05
     surface_stiffness: float = 2.0e4
@@ -68,6 +70,8 @@ class Strip:
 
     def __init__(self, anchors, normals, surface_points, handle_points, params: StripParams):
         self.params = params
+        self._hook_shear_stiffness = (params.hook_stiffness if params.hook_shear_stiffness is None
+                                      else float(params.hook_shear_stiffness))
         self.columns, self.rows = anchors.shape[:2]
         self.num_nodes = self.columns * self.rows
         self._n = 3 * self.num_nodes
@@ -135,8 +139,8 @@ class Strip:
         passes = kernels.strip_step(
             self.positions, self.params.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
             self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.anchors,
-            self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, p.surface_stiffness,
-            p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step, self._line_search_above,
+            self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness,
+            p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step, self._line_search_above,
             self._line_search_steps, positions, self._handle_response, stiffness, wrench, self._band)
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
@@ -156,7 +160,8 @@ class Strip:
             np.ascontiguousarray(x, float), np.ascontiguousarray(start, float), p.drag / dt, self._link_a,
             self._link_b, self.rest_lengths, self.handle_nodes, np.ascontiguousarray(handle_points, float),
             self.handle_rest_lengths, self.attached, self.anchors, self.surface_points, self.normals,
-            p.link_stiffness, p.hook_stiffness, p.surface_stiffness, p.node_mass * p.gravity))
+            p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness, p.surface_stiffness,
+            p.node_mass * p.gravity))
 
     def predict(self, handle_motion: np.ndarray) -> None:
         """Moves the nodes by the linear response to a rigid handle motion (translation, rotation

@@ -152,7 +152,7 @@ def _add_spring_block(band, kd, p, q, tension, ux, uy, uz, length, stiffness, si
 # ------------------------------------------------------------------------------------ the step
 @njit(**_JIT)
 def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
-                attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight):
+                attached, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight):
     """Energy whose minimiser is the backward Euler step from ``start`` (see ``Strip.step_energy``)."""
     e = 0.0
     for s in range(link_a.size):
@@ -166,11 +166,15 @@ def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, hand
         e += 0.5 * t * t / link_k
     for i in range(x.shape[0]):
         depth = 0.0
+        stretch_normal = 0.0
         for c in range(3):
             depth += (x[i, c] - surface_points[i, c]) * normals[i, c]
             if attached[i]:
-                e += 0.5 * hook_k * (x[i, c] - anchors[i, c]) ** 2
+                e += 0.5 * hook_shear_k * (x[i, c] - anchors[i, c]) ** 2
+                stretch_normal += (x[i, c] - anchors[i, c]) * normals[i, c]
             e += 0.5 * drag_over_dt * (x[i, c] - start[i, c]) ** 2
+        if attached[i]:  # hooks: hook_shear_k in every direction, hook_k along the normal
+            e += 0.5 * (hook_k - hook_shear_k) * stretch_normal * stretch_normal
         if depth < 0.0:
             e += 0.5 * surface_k * depth * depth
         e += weight * x[i, 2]
@@ -194,7 +198,7 @@ def solved_dofs(attached, rows, window_columns):
 
 @njit(**_JIT)
 def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
-               attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight, drag,
+               attached, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
                slack_tolerance, max_node_step, line_search_above, line_search_steps,
                out_positions, out_response, out_stiffness, out_wrench, band):
     """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
@@ -244,9 +248,14 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         for c in range(3):
             d += (x[i, c] - surface_points[i, c]) * normals[i, c]
         depth[i] = d
+        stretch_normal = 0.0
+        if attached[i]:
+            for c in range(3):
+                stretch_normal += (x[i, c] - anchors[i, c]) * normals[i, c]
         for c in range(3):
             if attached[i]:
-                force[3 * i + c] -= hook_k * (x[i, c] - anchors[i, c])
+                force[3 * i + c] -= hook_shear_k * (x[i, c] - anchors[i, c]) \
+                    + (hook_k - hook_shear_k) * stretch_normal * normals[i, c]
             if d < 0.0:
                 force[3 * i + c] -= surface_k * d * normals[i, c]
 
@@ -269,12 +278,15 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
             _add_spring_block(band, kd, handle_nodes[r], -1, h_tension[r], h_unit[r, 0], h_unit[r, 1], h_unit[r, 2],
                               h_length[r], link_k, 0.0)
         for i in range(nodes):
-            if on_surface[i]:
+            normal_k = surface_k if on_surface[i] else 0.0
+            if attached[i]:
+                normal_k += hook_k - hook_shear_k
+            if normal_k != 0.0:
                 for r in range(3):
                     for c in range(r + 1):
-                        band[3 * i + r, c - r + kd] += surface_k * normals[i, r] * normals[i, c]
+                        band[3 * i + r, c - r + kd] += normal_k * normals[i, r] * normals[i, c]
             for c in range(3):
-                band[3 * i + c, kd] += drag_over_dt + (hook_k if attached[i] else 0.0)
+                band[3 * i + c, kd] += drag_over_dt + (hook_shear_k if attached[i] else 0.0)
         if not banded_cholesky(band, n):
             return SINGULAR
         delta[:n] = force[:n]
@@ -312,14 +324,15 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     scale = min(1.0, max_node_step / largest) if largest > 0.0 else 1.0
     if largest > line_search_above:
         energy0 = step_energy(x, x, 0.0, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
-                              attached, anchors, surface_points, normals, link_k, hook_k, surface_k, weight)
+                              attached, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k,
+                              weight)
         for _ in range(line_search_steps):
             positions[:] = x
             for j in range(n):
                 positions[j // 3, j % 3] += scale * delta[j]
             energy = step_energy(positions, x, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points,
                                  handle_rest, attached, anchors, surface_points, normals, link_k, hook_k,
-                                 surface_k, weight)
+                                 hook_shear_k, surface_k, weight)
             if energy <= energy0 + 1e-4 * scale * slope:
                 break
             scale *= 0.5
