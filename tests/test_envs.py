@@ -322,15 +322,11 @@ def test_compiled_strip_step_matches_the_numpy_reference(geometry):
     assert not compiled.attached[: 3 * params.rows].any()  # the pulls did peel
 
 
-def test_fingertip_wrenches_match_mujocos_contact_forces():
-    """The compiled fingertip reading agrees with MuJoCo's own ``mj_contactForce`` on a held, pulled
-    tab: summed per pad, rotated to the world frame, torque about each fingertip site."""
+def _contact_force_wrenches(physics):
+    """Fingertip wrenches from MuJoCo's own ``mj_contactForce``: rotated to the world frame, torque
+    about each fingertip site, and both pads loaded when they touch each other."""
     import mujoco
 
-    env = load(Geometry("flat"))
-    env.reset()
-    env.step(PULL_UP)
-    physics = env.physics
     model, data = physics.model.ptr, physics.data.ptr
     expected = np.zeros((2, 6))
     local = np.zeros(6)
@@ -340,13 +336,49 @@ def test_fingertip_wrenches_match_mujocos_contact_forces():
         if contact.efc_address < 0 or (sides < 0).all():
             continue
         mujoco.mj_contactForce(model, data, i, local)
-        force = contact.frame.reshape(3, 3).T @ local[:3]  # acts on geom2
-        side, sign = (sides[1], 1.0) if sides[1] >= 0 else (sides[0], -1.0)
-        lever = contact.pos - data.site_xpos[physics._fingertips[side]]
-        expected[side] += sign * np.concatenate([force, np.cross(lever, force)])
+        force = contact.frame.reshape(3, 3).T @ local[:3]  # acts on geom2, its opposite on geom1
+        for side, sign in ((sides[1], 1.0), (sides[0], -1.0)):
+            if side >= 0:
+                lever = contact.pos - data.site_xpos[physics._fingertips[side]]
+                expected[side] += sign * np.concatenate([force, np.cross(lever, force)])
+    return expected
+
+
+def test_fingertip_wrenches_match_mujocos_contact_forces():
+    """The compiled fingertip reading agrees with MuJoCo's ``mj_contactForce`` on a held, pulled tab."""
+    env = load(Geometry("flat"))
+    env.reset()
+    env.step(PULL_UP)
+    physics = env.physics
     wrenches = physics.fingertip_wrenches()
-    assert np.abs(expected[:, :3]).sum(1).min() > 1.0  # both pads squeeze the tab
-    np.testing.assert_allclose(wrenches, expected, rtol=1e-9, atol=1e-9)
+    assert np.abs(wrenches[:, :3]).sum(1).min() > 1.0  # both pads squeeze the tab
+    np.testing.assert_allclose(wrenches, _contact_force_wrenches(physics), rtol=1e-9, atol=1e-9)
+
+
+
+def test_a_pad_on_pad_contact_loads_both_pads_equally_and_oppositely():
+    """MuJoCo reports one contact, whose force acts on its second geom; when both geoms are pads,
+    the first pad feels the reaction (a synthetic contact, frame = world axes)."""
+    from velcro_rl.envs import mujoco_kernels
+
+    pad_side = np.array([-1, 0, 1])  # geom 0: the tab, geoms 1 and 2: the left and right pads
+    fingertips = np.array([0, 1])
+    site_xpos = np.array([[0.0, 0.01, 0.0], [0.0, -0.01, 0.0]])
+    geom = np.array([[1, 2], [0, 1]], np.int32)  # pad-on-pad, then tab-on-left-pad
+    efc_force = np.array([5.0, 1.0, -2.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0])
+    efc_address = np.array([0, 6], np.int32)
+    frame = np.tile(np.eye(3).ravel(), (2, 1))
+    pos = np.array([[0.0, 0.0, 0.02], [0.0, 0.005, 0.0]])
+    out = np.zeros((2, 6))
+    mujoco_kernels.fingertip_wrenches(2, geom, efc_address, frame, pos, efc_force, site_xpos, pad_side, fingertips,
+                                      out)
+    pad_pad = np.array([5.0, 1.0, -2.0])
+    np.testing.assert_allclose(out[1, :3], pad_pad)  # geom 2 (right pad) feels the force
+    np.testing.assert_allclose(out[1, 3:], np.cross(pos[0] - site_xpos[1], pad_pad))
+    tab_on_left = np.array([3.0, 0.0, 0.0])
+    np.testing.assert_allclose(out[0, :3], -pad_pad + tab_on_left)
+    np.testing.assert_allclose(out[0, 3:], np.cross(pos[0] - site_xpos[0], -pad_pad)
+                               + np.cross(pos[1] - site_xpos[0], tab_on_left))
 
 
 def test_compiled_handle_motion_matches_mujocos_quaternion_functions():
@@ -367,6 +399,11 @@ def test_compiled_handle_motion_matches_mujocos_quaternion_functions():
         mujoco.mju_subQuat(body, qpos[3:7], origin_quat)
         mujoco.mju_rotVecQuat(world, body, origin_quat)
         np.testing.assert_allclose(motion, np.concatenate([qpos[:3] - origin, world]), rtol=0, atol=1e-12)
+    # Raw pointers go to MuJoCo: another dtype or layout is refused, not misread.
+    with pytest.raises(TypeError):
+        mujoco_kernels.handle_motion(qpos, 0, origin, origin_quat.astype(np.float32), motion)
+    with pytest.raises(TypeError):
+        mujoco_kernels.handle_motion(qpos, 0, origin, np.stack([origin_quat, origin_quat], 1)[:, 0], motion)
 
 
 def test_stiffer_hooks_in_shear_hold_the_strip_closer_to_its_anchors():

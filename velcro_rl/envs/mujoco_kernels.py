@@ -5,10 +5,19 @@ servo targets and applies the strip's linearised pull to the handle. In Python t
 about as much as a quarter of ``mj_step`` itself; here the whole run of steps is one compiled loop
 that calls MuJoCo's C library directly (the same ``libmujoco`` the ``mujoco`` bindings use, on the
 same ``mjModel``/``mjData`` pointers).
+
+The functions that hand raw pointers to MuJoCo have explicit signatures (C-contiguous float64
+arrays), so an array of another dtype or layout raises a TypeError instead of being misread.
+
+Limitation: MuJoCo's fatal errors (``mju_error``, e.g. an exhausted arena) are turned into
+``mujoco.FatalError`` only around calls made through the Python bindings; inside the compiled loop
+MuJoCo's default handler prints the message and exits the process. This scene's arena is far larger
+than it needs, and blown-up states are MuJoCo warnings (caught as divergence), not errors.
 """
 
 from __future__ import annotations
 
+import ctypes
 import glob
 import os
 
@@ -22,14 +31,20 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 def _load_mujoco_library() -> None:
     """Makes the symbols of MuJoCo's shared library (shipped beside the Python bindings in the
-    ``mujoco`` package) known to numba's linker, so compiled code can call them and still be cached."""
+    ``mujoco`` package) known to numba's linker, so compiled code can call them and still be cached.
+    Only a library of the bindings' own version is taken (a stale one beside it is skipped)."""
     folder = os.path.dirname(mujoco.__file__)
-    for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
-        found = sorted(glob.glob(os.path.join(folder, pattern)))
-        if found:
-            llvm.load_library_permanently(found[0])
+    wanted = mujoco.mj_versionString()
+    candidates = [path for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
+                  for path in sorted(glob.glob(os.path.join(folder, pattern)))]
+    for path in candidates:
+        version_string = ctypes.CDLL(path).mj_versionString
+        version_string.restype = ctypes.c_char_p
+        if version_string().decode() == wanted:
+            llvm.load_library_permanently(path)
             return
-    raise ImportError(f"velcro_rl needs MuJoCo's shared library beside its Python bindings, found none in {folder}")
+    raise ImportError(f"velcro_rl needs MuJoCo {wanted}'s shared library beside its Python bindings in {folder}; "
+                      f"found {[os.path.basename(p) for p in candidates] or 'none'}")
 
 
 _load_mujoco_library()
@@ -41,7 +56,11 @@ _mju_rotVecQuat = types.ExternalFunction("mju_rotVecQuat", _pointers3)  # (res[3
 _mju_quat2Mat = types.ExternalFunction("mju_quat2Mat", _pointers2)  # (res[9], quat[4])
 
 
-@njit(**_JIT)
+_VECTOR = types.float64[::1]
+_MATRIX = types.float64[:, ::1]
+
+
+@njit(types.void(_VECTOR, types.int64, _VECTOR, _VECTOR, _VECTOR), **_JIT)
 def handle_motion(qpos, handle_qpos, origin, origin_quat, out):
     """Writes into ``out`` [6] the handle's rigid motion since (``origin``, ``origin_quat``): the
     translation of its free joint and its rotation vector in the world frame."""
@@ -56,7 +75,8 @@ def handle_motion(qpos, handle_qpos, origin, origin_quat, out):
         out[3 + c] = world_rotation[c]
 
 
-@njit(**_JIT)
+@njit(types.void(types.int64, types.int64, types.int64, types.int64, _MATRIX, _VECTOR, types.int64[::1], _VECTOR,
+                 types.int64, _VECTOR, _VECTOR, _VECTOR, _MATRIX, _VECTOR), **_JIT)
 def advance(model, data, steps, first_step, trajectory, ctrl, servo_ids, qpos, handle_qpos, origin, origin_quat,
             wrench, stiffness, xfrc):
     """Runs ``steps`` MuJoCo steps (``model``/``data``: ``mjModel*``/``mjData*`` addresses).
@@ -89,34 +109,38 @@ def fingertip_wrenches(ncon, geom, efc_address, frame, pos, efc_force, site_xpos
     exert on the two pads, world frame, from MuJoCo's contact arrays.
 
     ``pad_side[geom id]`` is 0 or 1 for the pads, -1 otherwise. MuJoCo's contact force acts on
-    ``geom[1]``, so a pad that is ``geom[0]`` feels its opposite. Elliptic cones: the first three
+    ``geom[1]``, so a pad that is ``geom[0]`` feels its opposite (both, when the pads touch each
+    other after the tab is lost). Elliptic cones: the first three
     rows of a contact's constraint force are its normal and two tangential components, along the
     rows of its ``frame``.
     """
     out[:] = 0.0
+    lever = np.empty(3)
+    force = np.empty(3)
     for i in range(ncon):
         address = efc_address[i]
         side1, side2 = pad_side[geom[i, 0]], pad_side[geom[i, 1]]
         if address < 0 or (side1 < 0 and side2 < 0):
             continue
-        sign, side = (1.0, side2) if side2 >= 0 else (-1.0, side1)
-        tip = fingertips[side]
-        lever = np.empty(3)
-        force = np.empty(3)
-        for c in range(3):
-            force[c] = sign * (efc_force[address] * frame[i, c] + efc_force[address + 1] * frame[i, 3 + c]
-                               + efc_force[address + 2] * frame[i, 6 + c])
-            lever[c] = pos[i, c] - site_xpos[tip, c]
-        out[side, 0] += force[0]
-        out[side, 1] += force[1]
-        out[side, 2] += force[2]
-        out[side, 3] += lever[1] * force[2] - lever[2] * force[1]
-        out[side, 4] += lever[2] * force[0] - lever[0] * force[2]
-        out[side, 5] += lever[0] * force[1] - lever[1] * force[0]
+        for c in range(3):  # the force on geom[1]
+            force[c] = (efc_force[address] * frame[i, c] + efc_force[address + 1] * frame[i, 3 + c]
+                        + efc_force[address + 2] * frame[i, 6 + c])
+        for side, sign in ((side2, 1.0), (side1, -1.0)):  # a pad-on-pad contact loads both pads
+            if side < 0:
+                continue
+            tip = fingertips[side]
+            for c in range(3):
+                lever[c] = pos[i, c] - site_xpos[tip, c]
+            fx, fy, fz = sign * force[0], sign * force[1], sign * force[2]
+            out[side, 0] += fx
+            out[side, 1] += fy
+            out[side, 2] += fz
+            out[side, 3] += lever[1] * fz - lever[2] * fy
+            out[side, 4] += lever[2] * fx - lever[0] * fz
+            out[side, 5] += lever[0] * fy - lever[1] * fx
 
 
-
-@njit(**_JIT)
+@njit(types.void(_MATRIX, _VECTOR, types.float64, _VECTOR), **_JIT)
 def coupling_damping(stiffness, quat, dt, out):
     """Writes into ``out`` [6] a diagonal bound of ``dt * K`` for the handle's free-joint dofs (world
     translation, body-frame rotation): Gershgorin row sums of ``T^T K T``, ``T = diag(I, R(quat))``,

@@ -12,9 +12,10 @@ So the strip gets its own integrator. Its inertial forces are negligible against
     c * dx/dt = -dE/dx + m g,
 
 where ``E`` sums tension-only in-plane links (spring-dampers between 4-neighbours, no resistance to
-compression: fabric buckles), the hooks (isotropic springs to the anchors while attached), the links
-from the first column to the handle, and a one-sided penalty that keeps nodes above the surface. ``c``
-is a small drag (relaxation time ``c / k_hook`` of tens of microseconds), so the strip is in
+compression: fabric buckles), the hooks (springs to the anchors while attached: ``hook_stiffness``
+along the surface normal, ``hook_shear_stiffness`` in the surface plane, isotropic by default), the
+links from the first column to the handle, and a one-sided penalty that keeps nodes above the
+surface. ``c`` is a small drag (relaxation time ``c / k_hook`` of tens of microseconds), so the strip is in
 quasi-static equilibrium at every step. Each step is one linearly implicit (backward) Euler step,
 ``(c / dt + H) dx = -grad E + m g``, with the positive semi-definite part of the Hessian ``H``: a
 banded system (nodes ordered column by column) solved by a banded Cholesky factorisation, which is

@@ -207,7 +207,9 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     condensed coupling (``out_stiffness`` [6, 6], ``out_wrench`` [6], ``out_response`` [3N, 6], the
     nodes' linear response to each of the 6 handle motions) and returns the number of active-set
     passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
-    ([3N, kd + 1]). The physics is documented in :class:`velcro_rl.envs.strip.Strip`.
+    ([3N, kd + 1] with ``kd = 3 * rows + 2``, ``rows = handle_nodes.size``), and ``out_positions``
+    must not be ``x`` (it is overwritten while ``x`` is still read). The physics is documented in
+    :class:`velcro_rl.envs.strip.Strip`.
     """
     nodes = x.shape[0]
     ndof = 3 * nodes
