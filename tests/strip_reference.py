@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-from velcro_rl.envs.strip import Strip, _cross
+from velcro_rl.envs.strip import Strip
 from velcro_rl.envs.strip_kernels import TAUT_TENSION
 
 
@@ -187,3 +187,8 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Row-wise cross product (numpy's np.cross is slow on small arrays)."""
+    return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+                     u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)

@@ -141,8 +141,9 @@ class Strip:
             self.positions, self.params.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
             self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.anchors,
             self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness,
-            p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step, self._line_search_above,
-            self._line_search_steps, positions, self._handle_response, stiffness, wrench, self._band)
+            p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step,
+            self._line_search_above, self._line_search_steps, positions, self._handle_response, stiffness, wrench,
+            self._band)
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
             return
@@ -193,9 +194,3 @@ class Strip:
     def finite(self) -> bool:
         return bool(np.isfinite(self.positions).all())
 
-
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Row-wise cross product (numpy's np.cross is slow on small arrays)."""
-    return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
-                     u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
-                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)

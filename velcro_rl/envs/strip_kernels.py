@@ -129,17 +129,23 @@ def _spring(dx, dy, dz, rest, stiffness, tension_only):
     return tension, dx * inv, dy * inv, dz * inv, length
 
 
+@njit(inline="always", **_JIT)
+def _spring_block_entry(tension, length, stiffness, u_r, u_c, diagonal):
+    """Entry (r, c) of a spring's positive semi-definite stiffness block ``(k - g) u u^T + g I``,
+    ``g = max(tension, 0) / length`` its geometric stiffness."""
+    geometric = max(tension, 0.0) / max(length, 1e-12)
+    return (stiffness - geometric) * u_r * u_c + (geometric if diagonal else 0.0)
+
+
 @njit(**_JIT)
 def _add_spring_block(band, kd, p, q, tension, ux, uy, uz, length, stiffness, sign_pq):
     """Adds a spring's positive semi-definite stiffness block ``K`` between nodes ``p`` and ``q``:
     ``+K`` on both diagonal blocks and ``sign_pq * K`` on the off-diagonal one (``q < 0``: a spring
     to a fixed point, diagonal only)."""
-    geometric = max(tension, 0.0) / max(length, 1e-12)
-    axial = stiffness - geometric
     u = (ux, uy, uz)
     for r in range(3):
         for c in range(3):
-            value = axial * u[r] * u[c] + (geometric if r == c else 0.0)
+            value = _spring_block_entry(tension, length, stiffness, u[r], u[c], r == c)
             if c <= r:
                 band[3 * p + r, 3 * p + c - 3 * p - r + kd] += value
                 if q >= 0:
@@ -358,11 +364,10 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         g[0, 4], g[0, 5] = rho[2], -rho[1]  # -skew(rho)
         g[1, 3], g[1, 5] = -rho[2], rho[0]
         g[2, 3], g[2, 4] = rho[1], -rho[0]
-        geometric = max(h_tension[r], 0.0) / max(h_length[r], 1e-12)
-        kg = np.zeros((3, 6))
+        kg = np.zeros((3, 6))  # K_r G_r
         for i in range(3):
             for j in range(3):
-                k_ij = (link_k - geometric) * h_unit[r, i] * h_unit[r, j] + (geometric if i == j else 0.0)
+                k_ij = _spring_block_entry(h_tension[r], h_length[r], link_k, h_unit[r, i], h_unit[r, j], i == j)
                 for q in range(6):
                     kg[i, q] += k_ij * g[j, q]
         for p in range(6):
