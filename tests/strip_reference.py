@@ -17,8 +17,9 @@ class ReferenceStrip(Strip):
         super().__init__(*args, **kwargs)
         self._build_scatter_indices()
 
-    def step(self, handle_points, handle_centre, dt):
+    def solve_once(self, handle_points, handle_centre, dt):
         self._step(np.asarray(handle_points, float), np.asarray(handle_centre, float), dt)
+        return self.finite
 
     def _active_dofs(self) -> int:
         window = self.params.window_columns
@@ -82,14 +83,17 @@ class ReferenceStrip(Strip):
         force = np.stack([np.bincount(a, pull[:, c], n_nodes) - np.bincount(b, pull[:, c], n_nodes)
                           for c in range(3)], 1)
         force[:, 2] -= p.node_mass * p.gravity
-        # The handle clamps the strip's end: its links also resist compression, which keeps the
-        # handle's coupling stiffness continuous (the coupling is linearised between strip steps).
+        # The handle's links are fabric too: tension-only.
         h_tension, h_unit, h_length = self._springs(x[self.handle_nodes] - handle_points,
-                                                    self.handle_rest_lengths, p.link_stiffness, tension_only=False)
+                                                    self.handle_rest_lengths, p.link_stiffness)
         force[self.handle_nodes] -= h_tension[:, None] * h_unit
-        hooked = self.attached
-        hook_stretch = x[hooked] - self.anchors[hooked]
-        force[hooked] -= p.hook_stiffness * hook_stretch
+        # Hooks: hook_shear_stiffness in every direction plus the difference along the normal, both
+        # scaled by the share of the node's hooks still engaged.
+        intact = np.where(self.attached, 1.0 - self.damage, 0.0)
+        hook_stretch = x - self.anchors
+        stretch_normal = np.einsum("ij,ij->i", hook_stretch, self.normals)
+        shear_k, normal_k = self._hook_shear_stiffness, p.hook_stiffness
+        force -= intact[:, None] * (shear_k * hook_stretch + (normal_k - shear_k) * stretch_normal[:, None] * self.normals)
         depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
         below = np.flatnonzero(depth < 0)
         force[below] -= p.surface_stiffness * depth[below, None] * self.normals[below]
@@ -100,9 +104,9 @@ class ReferenceStrip(Strip):
         # active-set iteration, rarely more than one pass). Both are conservative: they only add
         # stiffness, never force.
         r, c = self._upper_r, self._upper_c
-        handle_k = self._spring_blocks(h_tension, h_unit, h_length, p.link_stiffness)
+        h_active = h_tension > TAUT_TENSION
         diagonal = np.full(self._n, p.drag / dt)
-        diagonal[np.repeat(hooked, 3)] += p.hook_stiffness
+        diagonal += np.repeat(intact * shear_k, 3)
         n = self._active_dofs()
         active = tension > TAUT_TENSION
         on_surface = depth < 0
@@ -112,9 +116,11 @@ class ReferenceStrip(Strip):
             values = np.concatenate([link_k[:, r, c], link_k[:, r, c], -link_k.reshape(-1, 9)], 1).ravel()
             band = np.bincount(self._link_index[taut].ravel(), weights=values, minlength=self._band_size).astype(float)
             node_blocks = np.zeros((n_nodes, 3, 3))
+            handle_k = self._spring_blocks(h_tension, h_unit, h_length, p.link_stiffness) * h_active[:, None, None]
             node_blocks[self.handle_nodes] += handle_k
             normals_on = self.normals[on_surface]
             node_blocks[on_surface] += p.surface_stiffness * normals_on[:, :, None] * normals_on[:, None, :]
+            node_blocks += (intact * (normal_k - shear_k))[:, None, None] * self.normals[:, :, None] * self.normals[:, None, :]
             band += np.bincount(self._node_block_index.ravel(), weights=node_blocks[:, r, c].ravel(),
                                 minlength=self._band_size)
             band[self._main_diagonal] += diagonal
@@ -132,8 +138,12 @@ class ReferenceStrip(Strip):
             overstretched = ~active & (new_length > self.rest_lengths + self._slack_tolerance)
             through = ~on_surface & (np.einsum("ij,ij->i", positions - self.surface_points, self.normals)
                                      < -self._slack_tolerance)
-            if not (overstretched.any() or through.any()):
+            h_new = positions[self.handle_nodes] - handle_points
+            h_over = ~h_active & (np.sqrt(np.einsum("ij,ij->i", h_new, h_new))
+                                  > self.handle_rest_lengths + self._slack_tolerance)
+            if not (overstretched.any() or through.any() or h_over.any()):
                 break
+            h_active |= h_over
             active |= overstretched
             on_surface |= through
         # The step is the minimiser of the step energy (see step_energy), which is convex apart
@@ -173,7 +183,7 @@ class ReferenceStrip(Strip):
         self._handle_response[:n] = -response
         self.handle_stiffness = 0.5 * (stiffness + stiffness.T)
         h_tension, h_unit, _ = self._springs(self.positions[self.handle_nodes] - handle_points,
-                                             self.handle_rest_lengths, p.link_stiffness, tension_only=False)
+                                             self.handle_rest_lengths, p.link_stiffness)
         tension = h_tension[:, None] * h_unit
         self.handle_wrench = np.concatenate([tension.sum(0), _cross(rho, tension).sum(0)])
 

@@ -14,6 +14,7 @@ from velcro_rl.baselines import GeomGreedy, OpenLoop
 from velcro_rl.envs import CASE_SIZES, Geometry, load, names, spec, test_set
 from velcro_rl.envs.geometry import GeometryDistribution
 from velcro_rl.envs.model import ModelParams, handle_attachment_points, strip_layout
+from velcro_rl.envs.pinch import Pinch
 from velcro_rl.envs.strip import Strip
 
 from strip_reference import ReferenceStrip
@@ -209,17 +210,33 @@ def test_geom_greedy_needs_privileged_observations():
         GeomGreedy()(env.reset())
 
 
-def test_open_loop_keeps_one_upward_direction_per_episode():
-    env = load("flat", seed=0, max_actions=3, privileged=False)
+def test_open_loop_follows_one_upward_ray_per_episode():
+    """The paper's open loop: one upper-hemisphere direction per episode, followed as a straight
+    line: the commanded staircase stays within one primitive of the ray and advances along it."""
+    env = load("flat", seed=0, max_actions=12, privileged=False, hook_break_length=10.0,
+               hook_shear_break_length=10.0, grip_force=1000.0)  # nothing ends the episode early
     policy = OpenLoop(seed=5)
     timestep = env.reset()
-    actions = []
+    start = timestep.observation[spec.POSITION][:3].copy()
+    commanded = start.copy()
+    directions = np.asarray(spec.ACTION_DIRECTIONS)
     while not timestep.last():
         action = policy(timestep)
-        actions.append(action)
+        commanded = commanded + 0.015 * directions[action]
         timestep = env.step(action)
-    assert len(set(actions)) == 1 and policy.direction[2] >= 0
-    assert OpenLoop(seed=5)(env.reset()) == actions[0]
+    u = policy.direction
+    assert u[2] >= 0 and abs(np.linalg.norm(u) - 1) < 1e-12
+    offset = commanded - start
+    along = offset @ u
+    assert along > 0.5 * 12 * 0.015 * np.abs(u).max()  # it went out along the ray
+    assert np.linalg.norm(offset - along * u) < 0.015 * np.sqrt(3)  # and stayed within a step of it
+    assert OpenLoop(seed=5)(env.reset()) == OpenLoop(seed=5)(env.reset())  # seeded
+    fixed = OpenLoop(mode="axis", direction=(0.2, 0.1, 1.0))
+    assert {fixed(env.reset()) for _ in range(3)} == {4}  # +z is best aligned, every step
+    with pytest.raises(ValueError, match="mode"):
+        OpenLoop(mode="diagonal")
+    with pytest.raises(ValueError, match="direction"):
+        OpenLoop(direction=(0, 0, 0))
 
 
 def _boundary_observation(point, normal, tangent, gripper):
@@ -228,36 +245,43 @@ def _boundary_observation(point, normal, tangent, gripper):
             spec.POSITION: np.concatenate([np.asarray(gripper, float), np.zeros(3)])}
 
 
-def test_geom_greedy_pulls_between_normal_and_tangent():
-    tilted = np.array([0.0, -math.sin(0.5), math.cos(0.5)])  # normal tilted toward -y
-    # The gripper just above the boundary (closer than steer_distance): a plain pull along d.
-    timestep = dm_env.restart(_boundary_observation([0, 0, 0], tilted, [1.0, 0.0, 0.0], [0, 0, 0.05]))
-    policy = GeomGreedy(normal_weight=0.5)
-    expected = 0.5 * tilted + np.array([1.0, 0.0, 0.0])
-    np.testing.assert_allclose(policy.pull_direction(timestep.observation), expected / np.linalg.norm(expected))
-    assert policy(timestep) == 4  # +x is best aligned but does not lift (x . n = 0): +z does
-    assert GeomGreedy(normal_weight=0.5, min_lift=-1.0)(timestep) == 0
+def test_geom_greedy_heads_for_the_ray_at_its_peel_angle():
+    # Flat strip along +x, boundary at the origin, gripper 0.2 m up and 0.2 m back: flap at 45 deg.
+    observation = _boundary_observation([0, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [-0.2, 0, 0.2])
+    policy = GeomGreedy(peel_angle=90.0, tolerance=90.0)
+    assert policy.flap_angle(observation) == pytest.approx(45.0)
+    target = policy.target(dm_env.restart(observation).observation)
+    # On the ray at 90 degrees (straight above B), one lead beyond the flap's length.
+    np.testing.assert_allclose(target, [0.0, 0.0, np.hypot(0.2, 0.2) + policy.lead], atol=1e-12)
+    policy._flap_length = None
+    assert policy(dm_env.restart(observation)) == 0  # +x swings the flap up toward 90 degrees
+    # A flap at the wanted angle is pulled along it: straight above B, +z.
+    above = _boundary_observation([0, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [0.0, 0, 0.2])
+    assert GeomGreedy(peel_angle=90.0)(dm_env.restart(above)) == 4
 
 
-def test_geom_greedy_steers_a_flap_outside_the_cone_back_into_it():
-    # Flat strip along +x, boundary 0.5 m ahead of a gripper 0.3 m up: seen from the boundary the
-    # gripper is at 149 degrees (a grazing, shearing flap), outside the default cone (15, 110).
-    far_behind = _boundary_observation([0.5, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [0.0, 0, 0.3])
-    assert GeomGreedy()(dm_env.restart(far_behind)) == 0  # +x: swing the gripper over the boundary
-    assert GeomGreedy(steer=False)(dm_env.restart(far_behind)) == 4  # without steering: along d, +z
-    # Above and just behind the boundary (72 degrees): inside the cone, so a plain pull along d.
-    inside = _boundary_observation([0.5, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [0.6, 0, 0.3])
-    assert GeomGreedy()(dm_env.restart(inside)) == 4
-    with pytest.raises(ValueError, match="cone"):
-        GeomGreedy(cone=(120.0, 30.0))
+def test_geom_greedy_swings_a_low_flap_back_instead_of_lifting():
+    """Far below the wanted angle, a lift would peel ever faster ahead of the gripper: the policy
+    takes a move toward the attached part that is not a lift, even where +z is best aligned with
+    its target (a strip running diagonally to the world axes)."""
+    diagonal = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    gripper = -0.3 * diagonal + np.array([0, 0, 0.1])  # flap at 18 degrees
+    observation = _boundary_observation([0, 0, 0], [0, 0, 1.0], diagonal, gripper)
+    assert GeomGreedy(peel_angle=80.0, tolerance=90.0)(dm_env.restart(observation)) == 4  # unguarded: +z
+    assert GeomGreedy(peel_angle=80.0)(dm_env.restart(observation)) in (0, 2)  # +x or +y
+    with pytest.raises(ValueError, match="peel_angle"):
+        GeomGreedy(peel_angle=0.0)
+    with pytest.raises(ValueError, match="lead"):
+        GeomGreedy(lead=0.0)
 
 
 def test_strip_coupling_interval_matches_every_step_solving():
-    """Solving the strip every 7 or 14 MuJoCo steps (7 is the default), with the linearised handle
-    coupling and its predictor, peels like solving it at every MuJoCo step (measured: 42 hooks either way and a
-    median peak force of 23.6 N every step, 23.7 N every 7, 24.2 N every 14 over these 24 pulls)."""
+    """Solving the strip every 3 or 7 MuJoCo steps (7 is the default), with the linearised handle
+    coupling and its predictor, peels like solving it at every MuJoCo step (measured on the stiff
+    strip: 42 hooks at every interval; median peak force 32.43 N every step, 32.42 every 3, 32.41
+    every 7, but 37.97 every 14, whose peaks run up to 60 % high)."""
     results = []
-    for interval in (1, 7, 14):
+    for interval in (1, 3, 7):
         env = load(Geometry("flat", euler=(0.3, -0.2, 0.5)), strip_interval=interval, max_actions=24)
         timestep = env.reset()
         broken, forces = 0.0, []
@@ -271,7 +295,7 @@ def test_strip_coupling_interval_matches_every_step_solving():
     assert broken_1 >= 30
     for broken, force in coarser:
         assert abs(broken_1 - broken) <= 6  # at most one column apart
-        assert force == pytest.approx(force_1, rel=0.15)
+        assert force == pytest.approx(force_1, rel=0.05)
 
 
 def test_strip_steps_never_raise_the_step_energy():
@@ -289,7 +313,7 @@ def test_strip_steps_never_raise_the_step_energy():
         handle = handle + rng.normal(size=3) * 0.03 + np.array([0.0, 0.0, 0.003])
         start = strip.positions.copy()
         before = strip.step_energy(start, start, handle, 0.033)
-        strip.step(handle, handle.mean(0), 0.033)
+        strip.solve_once(handle, handle.mean(0), 0.033)
         assert strip.step_energy(strip.positions, start, handle, 0.033) <= before + 1e-9
         assert np.abs(strip.positions - start).max() <= 0.02 + 1e-9  # the trust region
         strip.break_hooks()
@@ -298,9 +322,11 @@ def test_strip_steps_never_raise_the_step_energy():
 @pytest.mark.parametrize("geometry", [Geometry("flat"), Geometry("cylinder", radius=0.6),
                                       Geometry("flat", euler=(0.3, -0.2, 0.5))])
 def test_compiled_strip_step_matches_the_numpy_reference(geometry):
-    """The numba kernels compute the same step as the original vectorised numpy/LAPACK code: node
-    positions, the handle's coupling wrench and stiffness, and the linear response used by predict.
-    Jerky handle moves make the active set, the trust region and the line search all take part."""
+    """The numba kernels compute the same linearised solve as the vectorised numpy/LAPACK reference:
+    node positions, the handle's coupling wrench and stiffness, the linear response used by predict,
+    and the hooks' damage. Jerky handle moves make the active set, the trust region and the line
+    search all take part. (Compared solve by solve from the same state: over several solves a
+    handle link at exactly its rest length may fall slack in one and taut in the other by rounding.)"""
     params = ModelParams()
     anchors, normals, surface = strip_layout(geometry, params)
     handle = handle_attachment_points(geometry, params)
@@ -310,75 +336,107 @@ def test_compiled_strip_step_matches_the_numpy_reference(geometry):
     for k in range(60):
         scale = 0.03 if k % 3 == 0 else 0.002
         handle = handle + rng.normal(size=3) * scale + np.array([0.0, 0.0, 0.004]) + 0.002 * normals[0, 0]
-        reference.positions, reference.attached = compiled.positions.copy(), compiled.attached.copy()
-        for strip in strips:
-            strip.step(handle, handle.mean(0), 0.0049)
-        np.testing.assert_allclose(compiled.positions, reference.positions, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(compiled.handle_wrench, reference.handle_wrench, rtol=1e-7, atol=1e-7)
-        np.testing.assert_allclose(compiled.handle_stiffness, reference.handle_stiffness, rtol=1e-7, atol=1e-5)
-        np.testing.assert_allclose(compiled._handle_response, reference._handle_response, rtol=0, atol=1e-9)
+        for _ in range(3):  # the first linearised solves of a strip step, each from the same state
+            reference.positions, reference.attached = compiled.positions.copy(), compiled.attached.copy()
+            reference.damage = compiled.damage.copy()
+            for strip in strips:
+                strip.solve_once(handle, handle.mean(0), 0.0049)
+            np.testing.assert_allclose(compiled.positions, reference.positions, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(compiled.handle_wrench, reference.handle_wrench, rtol=1e-7, atol=1e-7)
+            np.testing.assert_allclose(compiled.handle_stiffness, reference.handle_stiffness, rtol=1e-7, atol=1e-5)
+            np.testing.assert_allclose(compiled._handle_response, reference._handle_response, rtol=0, atol=1e-9)
         broken = [strip.break_hooks() for strip in strips]
+        np.testing.assert_allclose(compiled.damage, reference.damage, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(*broken)
     assert not compiled.attached[: 3 * params.rows].any()  # the pulls did peel
 
 
-def _contact_force_wrenches(physics):
-    """Fingertip wrenches from MuJoCo's own ``mj_contactForce``: rotated to the world frame, torque
-    about each fingertip site, and both pads loaded when they touch each other."""
-    import mujoco
-
-    model, data = physics.model.ptr, physics.data.ptr
-    expected = np.zeros((2, 6))
-    local = np.zeros(6)
-    for i in range(data.ncon):
-        contact = data.contact[i]
-        sides = physics._pad_side[contact.geom]
-        if contact.efc_address < 0 or (sides < 0).all():
-            continue
-        mujoco.mj_contactForce(model, data, i, local)
-        force = contact.frame.reshape(3, 3).T @ local[:3]  # acts on geom2, its opposite on geom1
-        for side, sign in ((sides[1], 1.0), (sides[0], -1.0)):
-            if side >= 0:
-                lever = contact.pos - data.site_xpos[physics._fingertips[side]]
-                expected[side] += sign * np.concatenate([force, np.cross(lever, force)])
-    return expected
+def _net_force(timestep) -> float:
+    tactile = timestep.observation[spec.TACTILE]
+    return float(np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1).max())
 
 
-def test_fingertip_wrenches_match_mujocos_contact_forces():
-    """The compiled fingertip reading agrees with MuJoCo's ``mj_contactForce`` on a held, pulled tab."""
-    env = load(Geometry("flat"))
+def test_fingertip_wrenches_are_the_load_the_strip_puts_on_the_held_tab():
+    """The pinch (a weld) carries what the strip pulls on the handle plus the handle's weight: its
+    force and its torque about the pinch centre. Each pad reads half of it plus the squeeze, which
+    pushes the pads apart and cancels in the sum."""
+    env = load(Geometry("flat", euler=(0.0, 0.0, 0.7)))
     env.reset()
-    env.step(PULL_UP)
+    env.step(PULL_UP)  # the strip now pulls the handle down and back
     physics = env.physics
+    physics.begin_move(np.zeros(3), 105)  # hold still: quasi-static
+    physics.step(105)
     wrenches = physics.fingertip_wrenches()
-    assert np.abs(wrenches[:, :3]).sum(1).min() > 1.0  # both pads squeeze the tab
-    np.testing.assert_allclose(wrenches, _contact_force_wrenches(physics), rtol=1e-9, atol=1e-9)
+    data, model = physics._raw_data, physics._raw_model
+    handle = physics._handle_body
+    weight = model.body_mass[handle] * model.opt.gravity
+    strip_force, strip_torque = data.xfrc_applied[handle, :3], data.xfrc_applied[handle, 3:]  # at the COM
+    assert np.linalg.norm(strip_force) > 5.0  # a real load
+    np.testing.assert_allclose(wrenches[0, :3] + wrenches[1, :3], strip_force + weight, rtol=0, atol=0.05)
+    pinch = data.site_xpos[physics._grasp_site]
+    expected_torque = strip_torque + np.cross(data.xipos[handle] - pinch, strip_force + weight)
+    np.testing.assert_allclose(wrenches[0, 3:] + wrenches[1, 3:], expected_torque, rtol=0, atol=2e-3)
+    palm_y = data.xmat[physics._palm_body].reshape(3, 3)[:, 1]
+    np.testing.assert_allclose((wrenches[0, :3] - wrenches[1, :3]) / 2, physics.params.grip_force * palm_y,
+                               atol=1e-9)
+    assert 0.0 < physics.pinch_load() < 1.0 and physics.holding()
 
 
+def test_pinch_slips_twists_and_tips_at_its_friction_limits():
+    pinch = Pinch(squeeze=65.0, friction=1.2, half_size=(0.02, 0.02))
+    assert pinch.slip_force == pytest.approx(156.0)
+    assert pinch.load([155.0, 0, 0], np.zeros(3)) < 1.0 < pinch.load([157.0, 0, 0], np.zeros(3))
+    assert pinch.load([0, 0, 157.0], np.zeros(3)) > 1.0  # any direction along the pads
+    assert pinch.load([0, 1000.0, 0], np.zeros(3)) == 0.0  # along the closing axis: the linkage carries it
+    # Torsion about the closing axis: a uniformly pressed square patch's mean radius is 0.7652 a.
+    assert pinch.slip_torque == pytest.approx(156.0 * 0.02 * 0.7652, rel=1e-3)
+    assert pinch.load([78.0, 0, 0], [0, 0.866 * pinch.slip_torque, 0]) == pytest.approx(1.0, abs=1e-3)  # ellipse
+    # Tipping about an axis in the pad plane: both pads' pressure at one edge, 2 N a.
+    tip = 2 * 65.0 * 0.02
+    assert pinch.load(np.zeros(3), [0.99 * tip, 0, 0]) < 1.0 < pinch.load(np.zeros(3), [1.01 * tip, 0, 0])
+    assert pinch.load(np.zeros(3), [0, 0, 1.01 * tip]) > 1.0
+    fingers = pinch.finger_wrenches(np.array([3.0, -2.0, 40.0]), np.array([0.1, 0.2, 0.3]))
+    np.testing.assert_allclose(fingers.sum(0), [3.0, -2.0, 40.0, 0.1, 0.2, 0.3])
+    np.testing.assert_allclose(fingers[0, :3] - fingers[1, :3], [0, 130.0, 0])
+    with pytest.raises(ValueError, match="squeeze"):
+        Pinch(squeeze=0.0, friction=1.2, half_size=(0.02, 0.02))
 
-def test_a_pad_on_pad_contact_loads_both_pads_equally_and_oppositely():
-    """MuJoCo reports one contact, whose force acts on its second geom; when both geoms are pads,
-    the first pad feels the reaction (a synthetic contact, frame = world axes)."""
-    from velcro_rl.envs import mujoco_kernels
 
-    pad_side = np.array([-1, 0, 1])  # geom 0: the tab, geoms 1 and 2: the left and right pads
-    fingertips = np.array([0, 1])
-    site_xpos = np.array([[0.0, 0.01, 0.0], [0.0, -0.01, 0.0]])
-    geom = np.array([[1, 2], [0, 1]], np.int32)  # pad-on-pad, then tab-on-left-pad
-    efc_force = np.array([5.0, 1.0, -2.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0])
-    efc_address = np.array([0, 6], np.int32)
-    frame = np.tile(np.eye(3).ravel(), (2, 1))
-    pos = np.array([[0.0, 0.0, 0.02], [0.0, 0.005, 0.0]])
-    out = np.zeros((2, 6))
-    mujoco_kernels.fingertip_wrenches(2, geom, efc_address, frame, pos, efc_force, site_xpos, pad_side, fingertips,
-                                      out)
-    pad_pad = np.array([5.0, 1.0, -2.0])
-    np.testing.assert_allclose(out[1, :3], pad_pad)  # geom 2 (right pad) feels the force
-    np.testing.assert_allclose(out[1, 3:], np.cross(pos[0] - site_xpos[1], pad_pad))
-    tab_on_left = np.array([3.0, 0.0, 0.0])
-    np.testing.assert_allclose(out[0, :3], -pad_pad + tab_on_left)
-    np.testing.assert_allclose(out[0, 3:], np.cross(pos[0] - site_xpos[0], -pad_pad)
-                               + np.cross(pos[1] - site_xpos[0], tab_on_left))
+def test_the_hold_is_lost_when_the_pull_exceeds_what_the_pinch_carries():
+    """On hooks that never break, a straight lift pulls until friction gives way: 2 x 1.2 x 65 N."""
+    env = load(Geometry(), hook_break_length=10.0, hook_shear_break_length=10.0)
+    timestep, peak = env.reset(), 0.0
+    while not timestep.last():
+        timestep = env.step(PULL_UP)
+        peak = max(peak, _net_force(timestep))
+    assert env.task.outcome == spec.Outcome.LOST_HOLD
+    assert peak == pytest.approx(2 * 1.2 * 65.0, rel=0.05)
+
+
+def test_a_straight_lift_cannot_peel_a_flat_strip():
+    """An inextensible strip lifted by its end can peel only as far as its end's slack allows; then
+    the pull rises until the pinch lets go (docs/simulator.md)."""
+    env = load(Geometry())
+    timestep, peak = env.reset(), 0.0
+    while not timestep.last():
+        timestep = env.step(PULL_UP)
+        peak = max(peak, _net_force(timestep))
+    assert env.task.outcome == spec.Outcome.LOST_HOLD
+    assert timestep.observation[spec.STATUS][spec.STATUS_PEELED] < 0.9
+    assert peak > 0.9 * 2 * 1.2 * 65.0
+
+
+def test_a_constant_angle_peel_inside_the_cone_peels_the_whole_strip():
+    """Held at 90 degrees (the flap straight off the surface at the front) the strip peels at about
+    F90, far below what the pinch carries."""
+    env = load(Geometry(), privileged=True)
+    policy = GeomGreedy(peel_angle=90.0)
+    timestep, peak = env.reset(), 0.0
+    while not timestep.last():
+        timestep = env.step(policy(timestep))
+        peak = max(peak, _net_force(timestep))
+    assert env.task.outcome == spec.Outcome.SUCCESS
+    assert peak < 0.6 * 2 * 1.2 * 65.0
 
 
 def test_compiled_handle_motion_matches_mujocos_quaternion_functions():
@@ -409,7 +467,7 @@ def test_compiled_handle_motion_matches_mujocos_quaternion_functions():
 def test_stiffer_hooks_in_shear_hold_the_strip_closer_to_its_anchors():
     """``hook_shear_stiffness`` stiffens the hooks in the surface plane only (their energy is
     k_shear/2 |d|^2 in plane and k_hook/2 d^2 along the normal), so a pull along the surface moves the
-    attached nodes less than with isotropic hooks. Every step stays a descent step of its energy."""
+    attached nodes less in the plane than with isotropic hooks. Every step stays a descent step of its energy."""
     params = ModelParams()
     geometry = Geometry("flat", euler=(0.3, 0.0, 0.4))
     anchors, normals, surface = strip_layout(geometry, params)
@@ -440,7 +498,9 @@ def test_stiffer_hooks_in_shear_hold_the_strip_closer_to_its_anchors():
             before = strip.step_energy(start, start, points, 0.033)
             strip.step(points, points.mean(0), 0.033)
             assert strip.step_energy(strip.positions, start, points, 0.033) <= before + 1e-9
-        return np.abs(strip.positions - strip.anchors)[params.rows:].max()  # beyond the first column
+        moved = (strip.positions - strip.anchors)[params.rows:]  # beyond the first column
+        in_plane = moved - np.einsum("ij,ij->i", moved, strip.normals[params.rows:])[:, None] * strip.normals[params.rows:]
+        return np.linalg.norm(in_plane, axis=1).max()
 
     # A chain of links on an elastic foundation: its end moves as 1 / sqrt(k_hook) (1 / sqrt(5) here;
     # measured 0.51 on this discrete strip).

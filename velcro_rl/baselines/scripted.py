@@ -16,81 +16,93 @@ def best_aligned_action(direction: np.ndarray) -> int:
 
 
 class GeomGreedy:
-    """Pull between the surface tangent and the boundary normal, from the true peeling boundary.
+    """Holds the flap at a steady peel angle, from the true peeling boundary (privileged observations).
 
-    Needs ``privileged=True`` observations. The wanted flap direction is ``d = normalize(w n + b)``:
-    ``n`` the outward normal at the peeling boundary ``B``, ``b`` the tangent toward the part still
-    attached. ``w = 1`` (the authors' choice) is a 135 degree peel; the default ``w = 2``, a 117 degree
-    peel, keeps the chosen axis further off the surface when only six axes are available.
+    Peel mechanics (docs/simulator.md): an inextensible flap at angle ``theta`` from the surface ahead
+    of the boundary on the handle's side (180 = folded back over the attached part) peels at
+    ``F90 / (1 - cos theta)``; a straight lift (theta near 0) cannot peel at all. So the policy keeps
+    the flap at ``peel_angle``: with ``B`` the boundary point, ``n`` the outward normal there, ``b``
+    the tangent toward the attached part and ``G`` the grasp point, it wants the gripper on the ray
+    ``B + r u``, ``u = cos(peel_angle) (-b) + sin(peel_angle) n``, a ``lead`` beyond the flap's
+    length (``r = L + lead``), and takes the primitive best aligned with that target minus ``G``.
+    The flap is as long as the peeled strip: ``L`` is the larger of ``|G - B|`` and the length at
+    the episode's start plus the distance ``B`` has travelled since, so a slack flap is pulled
+    taut rather than chased around (aiming at ``|G - B|`` alone, the gripper went back and forth
+    over a slack flap until the time limit). Moving toward the target both pulls (the flap lengthens by the lead) and swings the flap
+    back to ``peel_angle`` when the boundary has run ahead, or when a cylinder has turned the
+    surface under it.
 
-    Each step the policy looks at where the gripper is seen from ``B`` (its angle ``phi`` from ``b``
-    toward ``n``, in the plane of the two):
-
-    * while the gripper is near the boundary (closer than ``steer_distance``), or ``phi`` lies in
-      ``cone`` (the flap runs inside the peeling cone), it pulls along ``d``: the primitive best
-      aligned with ``d`` among those that lift off the surface (``a . n >= min_lift``; with only six
-      axes the best aligned one can otherwise point slightly into a tilted surface, which shears the
-      strip instead of peeling it);
-    * otherwise (after a long peel the boundary has run far from the gripper, or the strip wraps over
-      a cylinder and ``d`` has turned with the surface) it steers: it moves toward the point
-      ``B + (r + reach) d``, ``r`` the gripper's distance from ``B``, which swings the flap back
-      into the cone while still pulling. Without steering (``steer=False``) the gripper keeps
-      moving along ``d`` and ends up dragging a long flap at a grazing angle, which loses the strip.
+    Once the flap has fallen more than ``tolerance`` below ``peel_angle``, the policy swings it back:
+    it takes only primitives that move toward the attached part and are not a lift
+    (``a . b > 0`` and ``a . n < 0.8``), which raise the flap's angle.
+    With six axis-aligned primitives and a strip running diagonally to the world axes, the
+    best-aligned primitive is otherwise the lift, and a lift at a falling angle peels ever faster
+    ahead of the gripper (measured at 60 degrees without this rule: the flap fell from 65 to 32
+    degrees in five primitives and the pinch let go).
 
     Args:
-      normal_weight: weight ``w`` of the normal against the tangent.
-      min_lift: smallest normal component a chosen primitive must have when pulling along ``d``.
-      steer: steer the flap back into the cone (see above).
-      reach: how far beyond its current distance from the boundary the steered target lies (m).
-      cone: ``(low, high)`` degrees of ``phi`` in which the policy pulls along ``d``.
-      steer_distance: no steering while the gripper is closer than this to the boundary (m).
+      peel_angle: flap angle theta to hold, in degrees (0, 180).
+      lead: how far beyond its current distance from the boundary the target lies (m).
+      tolerance: how far (degrees) the flap may fall below ``peel_angle`` before only moves toward
+        the attached part are allowed.
     """
 
-    def __init__(self, normal_weight: float = 2.0, min_lift: float = 0.2, steer: bool = True,
-                 reach: float = 0.05, cone: tuple[float, float] = (15.0, 110.0), steer_distance: float = 0.1):
-        if not 0.0 <= cone[0] < cone[1] <= 180.0:
-            raise ValueError(f"GeomGreedy.cone must satisfy 0 <= low < high <= 180 degrees, got {cone!r}")
-        self.normal_weight = float(normal_weight)
-        self.min_lift = float(min_lift)
-        self.steer = bool(steer)
-        self.reach = float(reach)
-        self.cone = (float(cone[0]), float(cone[1]))
-        self.steer_distance = float(steer_distance)
+    def __init__(self, peel_angle: float = 80.0, lead: float = 0.015, tolerance: float = 10.0):
+        if not 0.0 < peel_angle < 180.0:
+            raise ValueError(f"GeomGreedy.peel_angle must lie in (0, 180) degrees, got {peel_angle!r}")
+        if not lead > 0.0:
+            raise ValueError(f"GeomGreedy.lead must be positive, got {lead!r}")
+        self.peel_angle = float(peel_angle)
+        self.lead = float(lead)
+        self.tolerance = float(tolerance)
+        self._flap_length = None
+        self._last_point = None
 
-    def pull_direction(self, observation) -> np.ndarray:
-        """Unit wanted flap direction ``d`` at the boundary."""
+    def flap_direction(self, observation) -> np.ndarray:
+        """Unit direction ``u`` of the wanted flap, from the boundary toward the gripper."""
         _, normal, tangent = self._boundary(observation)
-        return self._direction(normal, tangent)
+        theta = np.radians(self.peel_angle)
+        return np.cos(theta) * -tangent + np.sin(theta) * normal
 
-    def steering_motion(self, observation) -> np.ndarray | None:
-        """The steering move (not normalised), or None when the policy pulls along ``d``."""
-        point, normal, tangent = self._boundary(observation)
-        return self._steering(point, normal, tangent, np.asarray(observation[spec.POSITION][:3]))
+    def target(self, observation) -> np.ndarray:
+        """Where the gripper heads: on the flap ray, ``lead`` beyond the flap's length (the larger
+        of the gripper's distance from ``B`` and the length tracked through the episode)."""
+        point, _, _ = self._boundary(observation)
+        gripper = np.asarray(observation[spec.POSITION][:3], float)
+        length = max(float(np.linalg.norm(gripper - point)), self._flap_length or 0.0)
+        return point + (length + self.lead) * self.flap_direction(observation)
 
-    def __call__(self, timestep: dm_env.TimeStep) -> int:
-        point, normal, tangent = self._boundary(timestep.observation)
-        motion = self._steering(point, normal, tangent, np.asarray(timestep.observation[spec.POSITION][:3]))
-        if motion is not None:
-            return best_aligned_action(motion)
-        lift = _DIRECTIONS @ normal
-        if not (lift >= self.min_lift).any():
-            return int(np.argmax(lift))
-        direction = self._direction(normal, tangent)
-        return int(np.argmax(np.where(lift >= self.min_lift, _DIRECTIONS @ direction, -np.inf)))
-
-    def _direction(self, normal: np.ndarray, tangent: np.ndarray) -> np.ndarray:
-        direction = self.normal_weight * normal + tangent
+    def steady_direction(self, observation) -> np.ndarray:
+        """Unit gripper velocity of a steady peel at ``peel_angle`` on a flat inextensible strip:
+        ``(1 - cos theta) b + sin theta n``, normalised (per unit of peeled length the front moves
+        by ``b`` and the flap's end by ``b`` plus the flap's own lengthening along ``u``)."""
+        _, normal, tangent = self._boundary(observation)
+        theta = np.radians(self.peel_angle)
+        direction = (1.0 - np.cos(theta)) * tangent + np.sin(theta) * normal
         return direction / np.linalg.norm(direction)
 
-    def _steering(self, point, normal, tangent, gripper) -> np.ndarray | None:
-        if not self.steer:
-            return None
-        to_gripper = gripper - point
-        distance = np.linalg.norm(to_gripper)
-        phi = np.degrees(np.arctan2(to_gripper @ normal, to_gripper @ tangent))
-        if distance < self.steer_distance or self.cone[0] <= phi <= self.cone[1]:
-            return None
-        return self._direction(normal, tangent) * (distance + self.reach) - to_gripper
+    def flap_angle(self, observation) -> float:
+        """Current flap angle (degrees): of the grasp point seen from the boundary, from ``-b``."""
+        point, normal, tangent = self._boundary(observation)
+        flap = np.asarray(observation[spec.POSITION][:3], float) - point
+        return float(np.degrees(np.arctan2(flap @ normal, flap @ -tangent)))
+
+    def __call__(self, timestep: dm_env.TimeStep) -> int:
+        observation = timestep.observation
+        gripper = np.asarray(observation[spec.POSITION][:3], float)
+        point, normal, tangent = self._boundary(observation)
+        if timestep.first() or self._flap_length is None:
+            self._flap_length, self._last_point = float(np.linalg.norm(gripper - point)), point
+        self._flap_length += float(np.linalg.norm(point - self._last_point))
+        self._last_point = point
+        alignment = _DIRECTIONS @ (self.target(observation) - gripper)
+        if self.flap_angle(observation) < self.peel_angle - self.tolerance:
+            along, up = _DIRECTIONS @ tangent, _DIRECTIONS @ normal
+            swing = (along > 0.0) & (up < 0.8)  # toward the attached part, and not a lift
+            if not swing.any():
+                return best_aligned_action(tangent)
+            alignment = np.where(swing, alignment, -np.inf)
+        return int(np.argmax(alignment))
 
     @staticmethod
     def _boundary(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,24 +112,62 @@ class GeomGreedy:
             raise ValueError("GeomGreedy needs the privileged observations: load(..., privileged=True)") from None
 
 
+def upper_hemisphere_direction(rng: np.random.Generator) -> np.ndarray:
+    """A unit vector drawn uniformly from the upper hemisphere (z >= 0)."""
+    v = rng.normal(size=3)
+    v[2] = abs(v[2])
+    return v / np.linalg.norm(v)
+
+
 class OpenLoop:
-    """One random direction from the upper hemisphere per episode, the best-aligned action each step.
+    """The paper's open-loop baseline: one direction per episode, followed as a straight line.
+
+    At the start of each episode a direction ``u`` is drawn uniformly from the upper hemisphere.
+    ``mode="ray"`` (the paper's definition, default): the policy keeps the commanded gripper
+    position ``C`` (the start, plus ``step`` times every primitive taken) and each step takes the
+    primitive that best closes the gap between ``C`` and the ray ``P0 + t u`` while advancing
+    along it: the one best aligned with ``P0 + (t_C + step) u - C``, ``t_C`` the projection of
+    ``C - P0`` on ``u``. The commanded path is a staircase around the ray. ``mode="axis"``: the
+    single primitive best aligned with ``u``, every step.
 
     Args:
       seed: seeds the per-episode directions.
+      mode: ``"ray"`` or ``"axis"``.
+      step: length of one primitive (m); the task's ``delta``.
+      direction: a fixed direction instead of a random one per episode (any non-zero vector).
     """
 
-    def __init__(self, seed=None):
+    def __init__(self, seed=None, mode: str = "ray", step: float = 0.015, direction=None):
+        if mode not in ("ray", "axis"):
+            raise ValueError(f"OpenLoop.mode must be 'ray' or 'axis', got {mode!r}")
+        if not step > 0:
+            raise ValueError(f"OpenLoop.step must be positive, got {step!r}")
         self._rng = np.random.default_rng(seed)
+        self.mode = mode
+        self.step = float(step)
+        self._fixed = None
+        if direction is not None:
+            fixed = np.asarray(direction, float)
+            if fixed.shape != (3,) or not np.isfinite(fixed).all() or not np.linalg.norm(fixed) > 0:
+                raise ValueError(f"OpenLoop.direction must be a non-zero 3-vector, got {direction!r}")
+            self._fixed = fixed / np.linalg.norm(fixed)
         self.direction = None
+        self._start = None
+        self._commanded = None
 
-    def reset(self) -> None:
-        """Draws the next episode's direction (uniform on the upper unit hemisphere)."""
-        v = self._rng.normal(size=3)
-        v[2] = abs(v[2])
-        self.direction = v / np.linalg.norm(v)
+    def reset(self, position=None) -> None:
+        """Starts an episode: draws its direction (unless fixed) and anchors the ray at ``position``."""
+        self.direction = self._fixed if self._fixed is not None else upper_hemisphere_direction(self._rng)
+        self._start = None if position is None else np.asarray(position, float).copy()
+        self._commanded = None if position is None else self._start.copy()
 
     def __call__(self, timestep: dm_env.TimeStep) -> int:
         if timestep.first() or self.direction is None:
-            self.reset()
-        return best_aligned_action(self.direction)
+            self.reset(np.asarray(timestep.observation[spec.POSITION][:3], float))
+        if self.mode == "axis":
+            return best_aligned_action(self.direction)
+        progress = max(0.0, float((self._commanded - self._start) @ self.direction))
+        goal = self._start + (progress + self.step) * self.direction
+        action = best_aligned_action(goal - self._commanded)
+        self._commanded = self._commanded + self.step * _DIRECTIONS[action]
+        return action

@@ -6,8 +6,10 @@ The scene, built with dm_control's :mod:`~dm_control.mjcf`:
   ``node_height`` above the surface. The strip itself is integrated by ``velcro_rl.envs.strip``
   (see there why) and drawn by ``VelcroPhysics.render``; it is not a set of MuJoCo bodies.
 * the handle: a free body with six attachment sites for the strip's first column and an upright tab.
-* a floating parallel-jaw gripper: 3 slide + 3 hinge joints on position servos, two fingers
-  pushed together by motors with a fixed grip force; friction between pads and tab holds the strip.
+* a floating parallel-jaw gripper: 3 slide + 3 hinge joints on position servos and two fingers
+  whose pads pinch the tab. The pinch is a weld between palm and handle that carries whatever load
+  the handle passes to it while that load stays inside the pads' friction limit (``pinch.py``);
+  the pads themselves do not collide.
 * the surface: a box (flat, cuboid edge) and a cylinder geom; the one not in use is switched off.
 
 The geometry enters only through poses, so :func:`build_model` for one geometry compiles a model
@@ -26,10 +28,9 @@ from dm_control import mjcf
 from velcro_rl.envs.geometry import Geometry
 from velcro_rl.envs.strip import StripParams
 
-# Collision bitmasks: pads touch the tab (and each other); only the handle's foot touches the table.
+# Collision bitmasks: only the handle's foot touches the table.
 _FOOT_BIT = 1
 _TABLE_BIT = 2
-_GRIP_BIT = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,11 +48,18 @@ class ModelParams:
     node_height: float = 0.003
     strip_mass: float = 0.04
     hook_stiffness: float = 400.0
-    hook_shear_stiffness: float | None = None
-    """N/m of a hook against a displacement in the surface plane; None: ``hook_stiffness`` (isotropic)."""
-    hook_break_length: float = 0.01
-    hook_shear_break_length: float = 0.05
-    link_stiffness: float = 5.0e3
+    """N/m of a node's hooks against a pull off the surface (docs/simulator.md, "Constants")."""
+    hook_shear_stiffness: float | None = 4000.0
+    """N/m of a node's hooks against a displacement in the surface plane; None: ``hook_stiffness``."""
+    hook_break_length: float = 0.02
+    """m of normal displacement at which a node's hooks have all let go."""
+    hook_shear_break_length: float = 0.01
+    """m of in-plane displacement at which a node's hooks have all let go."""
+    hook_damage_onset: float = 0.5
+    """Share of the break displacement where a node's hooks start to let go (``Strip.break_hooks``):
+    the node's strength is ``onset * stiffness * break_length``, 4 N off the surface, 20 N in shear."""
+    link_stiffness: float = 1.2e5
+    """N/m of each 2 cm in-plane link: 6 rows give the strip EA = 14.4 kN, a near-inextensible fabric."""
     surface_stiffness: float = 2.0e4
     strip_drag: float = 0.01
     handle_mass: float = 0.1
@@ -63,14 +71,18 @@ class ModelParams:
     gripper_rot_kp: float = 50.0
     gripper_rot_kv: float = 2.0
     finger_mass: float = 0.2
-    finger_damping: float = 20.0
     contact_solref: tuple[float, float] = (0.01, 1.0)
     contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     grip_force: float = 65.0
-    """N per finger. With friction 1.2 the pinch holds about 150 N: above the 70-100 N of a good peel, below
-    the forces of pulls outside the peeling cone, which therefore lose the strip (docs/simulator.md)."""
+    """N per finger (the squeeze). With friction 1.2 the pinch holds 2 x 1.2 x 65 = 156 N along the pads:
+    well above a peel inside the cone, below what a straight lift or a pull outside the cone needs
+    (docs/simulator.md)."""
     pad_friction: float = 1.2
-    noslip_iterations: int = 3
+    pad_half_size: tuple[float, float] = (0.02, 0.02)
+    """Half extent (m) of each pad's contact patch along the strip (x) and up (z)."""
+    noslip_iterations: int = 0
+    pinch_height: float = 0.027
+    """Height (m) of the pinch centre above the strip's origin; the strip's end is attached there."""
     timestep: float = 0.5 / 105
 
     def __post_init__(self):
@@ -86,6 +98,8 @@ class ModelParams:
         shear = self.hook_shear_stiffness
         if shear is not None and not (isinstance(shear, (int, float)) and math.isfinite(shear) and shear > 0):
             raise ValueError(f"ModelParams.hook_shear_stiffness must be None or a positive finite number, got {shear!r}")
+        if self.hook_damage_onset > 1.0:
+            raise ValueError(f"ModelParams.hook_damage_onset must lie in (0, 1], got {self.hook_damage_onset!r}")
         if self.hook_break_length <= self.node_height:
             raise ValueError("ModelParams.hook_break_length must exceed node_height (pushes must not break hooks)")
         if self.timestep > 0.02:
@@ -95,7 +109,8 @@ class ModelParams:
         """The strip integrator's parameters."""
         return StripParams(link_stiffness=self.link_stiffness, hook_stiffness=self.hook_stiffness,
                            hook_shear_stiffness=self.hook_shear_stiffness, hook_break_length=self.hook_break_length,
-                           hook_shear_break_length=self.hook_shear_break_length, surface_stiffness=self.surface_stiffness,
+                           hook_shear_break_length=self.hook_shear_break_length,
+                           hook_damage_onset=self.hook_damage_onset, surface_stiffness=self.surface_stiffness,
                            node_mass=self.strip_mass / self.num_hooks, drag=self.strip_drag)
 
     @property
@@ -212,10 +227,11 @@ def strip_layout(geometry: Geometry, params: ModelParams):
 
 
 def handle_attachment_points(geometry: Geometry, params: ModelParams) -> np.ndarray:
-    """[rows, 3] rest positions of the handle's attachment points (at the strip's origin line)."""
+    """[rows, 3] rest positions of the handle's attachment points: above the strip's origin line at
+    the height of the pinch, where the fabric end of the strip runs up into the fingers."""
     _, y = params.node_grid()
     points, _, _ = geometry.surface_frame(np.zeros(params.rows), y, params.node_height)
-    return points
+    return points + np.array([0.0, 0.0, params.pinch_height])
 
 
 def _add_handle(root: mjcf.RootElement, geometry: Geometry, params: ModelParams) -> None:
@@ -225,13 +241,11 @@ def _add_handle(root: mjcf.RootElement, geometry: Geometry, params: ModelParams)
     handle = root.worldbody.add("body", name="handle", pos=position, quat=quat)
     handle.add("freejoint", name="handle_free")
     handle.add("inertial", pos=(0, 0, 0), mass=params.handle_mass, diaginertia=(2e-5, 2e-5, 2e-5))
+    # The tab and flange are drawn only: the pinch is a weld with a friction limit (pinch.py).
     handle.add("geom", name="tab", type="box", size=(tx, ty, tz), pos=(0, 0, 0.006 + tz), mass=0,
-               contype=_GRIP_BIT, conaffinity=_GRIP_BIT, friction=(params.pad_friction, 0.01, 0.0001),
-               condim=4, solimp=params.contact_solimp, solref=params.contact_solref,
-               rgba=(0.9, 0.6, 0.1, 1))
-    # A flange under the tab stops the pads from sliding off its bottom when the gripper pushes down.
+               contype=0, conaffinity=0, rgba=(0.9, 0.6, 0.1, 1))
     handle.add("geom", name="flange", type="box", size=(tx + 0.005, ty + 0.012, 0.002), pos=(0, 0, 0.002),
-               mass=0, contype=_GRIP_BIT, conaffinity=_GRIP_BIT, rgba=(0.9, 0.6, 0.1, 1))
+               mass=0, contype=0, conaffinity=0, rgba=(0.9, 0.6, 0.1, 1))
     # The foot is a disc lying on the surface (whatever the tilt), so the handle stands on it.
     foot_pos, foot_quat = handle_foot_pose(geometry, params)
     handle.add("geom", name="handle_foot", type="cylinder", size=(0.015, 0.001), pos=foot_pos, quat=foot_quat,
@@ -256,7 +270,7 @@ def handle_foot_pose(geometry: Geometry, params: ModelParams) -> tuple[np.ndarra
 def grasp_point(geometry: Geometry, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
     """World position where the gripper holds the tab, and the palm's orientation."""
     position, quat = handle_frame(geometry, params)
-    return position + np.array([0.0, 0.0, 0.006 + 0.021]), quat
+    return position + np.array([0.0, 0.0, params.pinch_height]), quat
 
 
 def _add_gripper(root: mjcf.RootElement, geometry: Geometry, params: ModelParams) -> None:
@@ -271,26 +285,22 @@ def _add_gripper(root: mjcf.RootElement, geometry: Geometry, params: ModelParams
     palm.add("geom", name="palm", type="box", size=(0.02, 0.03, 0.01), pos=(0, 0, 0.04), contype=0,
              conaffinity=0, mass=0, rgba=(0.3, 0.3, 0.3, 1))
     palm.add("site", name="grasp_site", size=(0.003,))
-    pad = (0.02, 0.004, 0.02)
+    pad = (params.pad_half_size[0], 0.004, params.pad_half_size[1])
     gap = params.tab_half_size[1] + pad[1]
     for side, sign in (("left", 1.0), ("right", -1.0)):
+        # The fingers stand closed on the tab; their pads are drawn, the pinch is the weld below.
         finger = palm.add("body", name=f"finger_{side}", pos=(0, sign * gap, 0), gravcomp=1)
         finger.add("inertial", pos=(0, 0, 0), mass=params.finger_mass, diaginertia=(1e-5, 1e-5, 1e-5))
-        # Positive travel closes the finger toward the tab.
-        finger.add("joint", name=f"finger_{side}", type="slide", axis=(0, -sign, 0), limited=True,
-                   range=(-0.02, params.tab_half_size[1] + 0.001), damping=params.finger_damping)
-        finger.add("geom", name=f"pad_{side}", type="box", size=pad, contype=_GRIP_BIT, condim=4,
-                   conaffinity=_GRIP_BIT, friction=(params.pad_friction, 0.01, 0.0001),
-                   solimp=params.contact_solimp, solref=params.contact_solref, mass=0, rgba=(0.2, 0.2, 0.2, 1))
+        finger.add("geom", name=f"pad_{side}", type="box", size=pad, contype=0, conaffinity=0, mass=0,
+                   rgba=(0.2, 0.2, 0.2, 1))
         finger.add("site", name=f"fingertip_{side}", pos=(0, 0, 0), size=(0.003,))
         finger.add("geom", name=f"finger_{side}_link", type="box", size=(0.004, 0.004, 0.02),
                    pos=(0, sign * 0.004, 0.03), contype=0, conaffinity=0, mass=0, rgba=(0.3, 0.3, 0.3, 1))
-        root.actuator.add("motor", name=f"grip_{side}", joint=f"finger_{side}", ctrllimited=True,
-                          ctrlrange=(0, 200))
-    # The fingers move symmetrically (a parallel gripper's linkage), so a pull along the closing
-    # axis cannot slide the pair sideways.
-    root.equality.add("joint", name="finger_coupling", joint1="finger_left", joint2="finger_right",
-                      polycoef=(0, 1, 0, 0, 0), solref=params.contact_solref, solimp=params.contact_solimp)
+    # The pinch: the handle welded to the palm at the pinch centre (anchor in the handle's frame);
+    # VelcroPhysics releases it once the load leaves the pads' friction limit (pinch.py).
+    root.equality.add("weld", name="pinch", body1="palm", body2="handle", anchor=(0, 0, params.pinch_height),
+                      relpose=(0, 0, 0, 1, 0, 0, 0), solref=params.contact_solref,
+                      solimp=params.contact_solimp)
     for axis_name in ("x", "y", "z"):
         root.actuator.add("position", name=f"servo_{axis_name}", joint=f"gripper_slide_{axis_name}",
                           kp=params.gripper_kp, kv=params.gripper_kv, forcelimited=True,

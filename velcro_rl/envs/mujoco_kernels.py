@@ -103,43 +103,6 @@ def advance(model, data, steps, first_step, trajectory, ctrl, servo_ids, qpos, h
         _mj_step(model, data)
 
 
-@njit(**_JIT)
-def fingertip_wrenches(ncon, geom, efc_address, frame, pos, efc_force, site_xpos, pad_side, fingertips, out):
-    """Writes into ``out`` [2, 6] the force and torque (about each fingertip site) that contacts
-    exert on the two pads, world frame, from MuJoCo's contact arrays.
-
-    ``pad_side[geom id]`` is 0 or 1 for the pads, -1 otherwise. MuJoCo's contact force acts on
-    ``geom[1]``, so a pad that is ``geom[0]`` feels its opposite (both, when the pads touch each
-    other after the tab is lost). Elliptic cones: the first three
-    rows of a contact's constraint force are its normal and two tangential components, along the
-    rows of its ``frame``.
-    """
-    out[:] = 0.0
-    lever = np.empty(3)
-    force = np.empty(3)
-    for i in range(ncon):
-        address = efc_address[i]
-        side1, side2 = pad_side[geom[i, 0]], pad_side[geom[i, 1]]
-        if address < 0 or (side1 < 0 and side2 < 0):
-            continue
-        for c in range(3):  # the force on geom[1]
-            force[c] = (efc_force[address] * frame[i, c] + efc_force[address + 1] * frame[i, 3 + c]
-                        + efc_force[address + 2] * frame[i, 6 + c])
-        for side, sign in ((side2, 1.0), (side1, -1.0)):  # a pad-on-pad contact loads both pads
-            if side < 0:
-                continue
-            tip = fingertips[side]
-            for c in range(3):
-                lever[c] = pos[i, c] - site_xpos[tip, c]
-            fx, fy, fz = sign * force[0], sign * force[1], sign * force[2]
-            out[side, 0] += fx
-            out[side, 1] += fy
-            out[side, 2] += fz
-            out[side, 3] += lever[1] * fz - lever[2] * fy
-            out[side, 4] += lever[2] * fx - lever[0] * fz
-            out[side, 5] += lever[0] * fy - lever[1] * fx
-
-
 @njit(types.void(_MATRIX, _VECTOR, types.float64, _VECTOR), **_JIT)
 def coupling_damping(stiffness, quat, dt, out):
     """Writes into ``out`` [6] a diagonal bound of ``dt * K`` for the handle's free-joint dofs (world

@@ -9,6 +9,7 @@ from dm_control.mujoco import engine
 from velcro_rl.envs import model as model_lib
 from velcro_rl.envs import mujoco_kernels as kernels
 from velcro_rl.envs.geometry import Geometry
+from velcro_rl.envs.pinch import Pinch
 from velcro_rl.envs.strip import Strip
 
 # MuJoCo's warnings for a blown-up state (it resets the state itself when they fire).
@@ -25,7 +26,12 @@ class VelcroPhysics(engine.Physics):
     Stepping: :meth:`begin_move` plans a quintic move of the gripper; each call of :meth:`step`
     then advances MuJoCo by ``nstep`` steps along that plan. Every ``strip_interval`` MuJoCo steps
     the strip is solved once and hooks past their strength break; every ``substeps`` MuJoCo steps a
-    tactile sample is recorded. Between strip steps the handle feels the strip's linearised wrench.
+    tactile sample is recorded and the pinch checked. Between strip steps the handle feels the
+    strip's linearised wrench.
+
+    The handle is welded to the palm at the pinch centre; :attr:`pinch` decides from the load that
+    weld carries whether the pads still hold the tab (``pinch.py``). Once they do not, the weld is
+    released and :meth:`holding` is False.
     """
 
     # ------------------------------------------------------------------ construction
@@ -65,11 +71,8 @@ class VelcroPhysics(engine.Physics):
         self.substeps = substeps
         self.strip_interval = strip_interval
         self._servo_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"servo_{a}") for a in "xyz"])
-        self._grip_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"grip_{s}")
-                                   for s in ("left", "right")])
         self._slide_qpos = np.array([m.jnt_qposadr[m.joint(f"gripper_slide_{a}").id] for a in "xyz"])
         self._hinge_qpos = np.array([m.jnt_qposadr[m.joint(f"gripper_hinge_{a}").id] for a in "xyz"])
-        self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f"finger_{s}").id] for s in ("left", "right")])
         self._handle_body = m.body("handle").id
         self._handle_qpos = m.jnt_qposadr[m.joint("handle_free").id]
         self._handle_dof = m.jnt_dofadr[m.joint("handle_free").id]
@@ -77,10 +80,10 @@ class VelcroPhysics(engine.Physics):
         self._gripper_body = m.body("gripper").id
         self._palm_body = m.body("palm").id
         self._grasp_site = m.site("grasp_site").id
-        self._pads = np.array([m.geom(f"pad_{s}").id for s in ("left", "right")])
-        self._fingertips = np.array([m.site(f"fingertip_{s}").id for s in ("left", "right")])
-        self._pad_side = np.full(m.ngeom, -1)  # geom id -> 0 (left pad), 1 (right pad), -1 (other)
-        self._pad_side[self._pads] = (0, 1)
+        self._pinch_weld = m.equality("pinch").id
+        self.pinch = Pinch(params.grip_force, params.pad_friction, params.pad_half_size)
+        self._pinch_load = 0.0
+        self.peak_pinch_load = 0.0
         self._table_geoms = {"box": m.geom("table_box").id, "cylinder": m.geom("table_cylinder").id}
         self.strip: Strip | None = None
         self._no_trajectory = np.zeros((0, 3))
@@ -145,22 +148,23 @@ class VelcroPhysics(engine.Physics):
         self.tactile_samples = []
         self.diverged = False
         self._hold_lost = False
+        self._raw_data.eq_active[self._pinch_weld] = 1
+        self._pinch_load = 0.0
+        self.peak_pinch_load = 0.0
         self._hooks_broken_total = 0
         self.__dict__.pop("_coupling_origin", None)
         mujoco.mj_forward(self.model.ptr, self.data.ptr)
         self._refresh_strip(self.timestep() * self.strip_interval)
 
-    def grasp(self, ramp_time: float = 0.1, settle_time: float = 0.1) -> None:
-        """Closes the fingers on the tab: ramps the grip force up, then lets the squeeze settle."""
+    def grasp(self, settle_time: float = 0.1) -> None:
+        """Lets the held strip settle for ``settle_time`` with the gripper still (the episode starts
+        with the tab in the pinch)."""
         dt = self.timestep()
-        ramp_steps = max(1, int(round(ramp_time / dt)))
-        total = ramp_steps + int(round(settle_time / dt))
-        for k in range(total):
-            force = self.params.grip_force * min(1.0, (k + 1) / ramp_steps)
-            self.data.ctrl[self._grip_ids] = force
+        for k in range(int(round(settle_time / dt))):
             self._advance(1, hold_servos=True)
             if (k + 1) % self.strip_interval == 0:
                 self._refresh_strip(dt * self.strip_interval)
+        self._check_pinch()
         self.tactile_samples = []
 
     # ------------------------------------------------------------------ stepping
@@ -185,7 +189,7 @@ class VelcroPhysics(engine.Physics):
         """Advances ``nstep`` MuJoCo steps along the planned move (the strip every ``strip_interval``).
 
         Never raises on divergence: it sets :attr:`diverged` and stops, so the task can end the
-        episode with a flag. It also stops once the tab has left the fingers.
+        episode with a flag. It also stops once the pinch has let go of the tab.
         """
         remaining = nstep
         while remaining > 0:
@@ -204,7 +208,7 @@ class VelcroPhysics(engine.Physics):
                 self._refresh_strip(self._raw_model.opt.timestep * self.strip_interval)
             if self._step_in_move % self.substeps == 0:
                 self.tactile_samples.append(self.fingertip_wrenches().ravel())
-                self._hold_lost = not self.holding()
+                self._check_pinch()
 
     def _advance(self, steps: int, hold_servos: bool = False) -> None:
         """``steps`` MuJoCo steps along the planned move (servo targets unchanged with
@@ -316,29 +320,50 @@ class VelcroPhysics(engine.Physics):
         """[6] gripper position (m) and orientation deviation (its three hinge angles, rad)."""
         return np.concatenate([self.gripper_position(), self.data.qpos[self._hinge_qpos]])
 
-    def fingertip_wrenches(self) -> np.ndarray:
-        """[2, 6] force (N) and torque about the fingertip (N m) that contacts exert on each pad
-        (left, right), world frame."""
-        d = self._raw_data
-        out = np.zeros((2, 6))
-        ncon = d.ncon
-        if ncon:
-            contact = d.contact
-            kernels.fingertip_wrenches(ncon, contact.geom, contact.efc_address, contact.frame, contact.pos,
-                                       d.efc_force, d.site_xpos, self._pad_side, self._fingertips, out)
-        return out
+    def pinch_wrench(self) -> tuple[np.ndarray, np.ndarray]:
+        """Force and torque (palm frame, torque about the pinch centre) that the handle passes to the
+        palm through the pinch: the load the pads carry. Zeros once the hold is lost.
 
-    def finger_travel(self) -> np.ndarray:
-        """[2] how far each finger has closed beyond touching the tab (m)."""
-        return self.data.qpos[self._finger_qpos].copy()
+        Read from the weld's constraint force: MuJoCo's first three rows are the force on the palm
+        in the world frame, the last three twice the torque in the palm's frame (the weld's
+        rotational residual is half the rotation vector), about the weld's anchor, the pinch centre.
+        """
+        d = self._raw_data
+        rows = np.flatnonzero((d.efc_type == int(mujoco.mjtConstraint.mjCNSTR_EQUALITY))
+                              & (d.efc_id == self._pinch_weld))
+        if rows.size != 6:
+            return np.zeros(3), np.zeros(3)
+        values = d.efc_force[rows]
+        rotation = d.xmat[self._palm_body].reshape(3, 3)
+        return rotation.T @ values[:3], 0.5 * values[3:]
+
+    def fingertip_wrenches(self) -> np.ndarray:
+        """[2, 6] force (N) and torque about the fingertip (N m) that the tab exerts on each pad
+        (left, right), world frame: half the pinch's load each, plus the squeeze (``Pinch``)."""
+        if self._hold_lost:
+            return np.zeros((2, 6))
+        force, torque = self.pinch_wrench()
+        local = self.pinch.finger_wrenches(force, torque)
+        rotation = self._raw_data.xmat[self._palm_body].reshape(3, 3)
+        return np.concatenate([local[:, :3] @ rotation.T, local[:, 3:] @ rotation.T], axis=1)
+
+    def pinch_load(self) -> float:
+        """The pinch's load at the last check against its limit (``Pinch.load``; above 1 it let go)."""
+        return self._pinch_load
+
+    def _check_pinch(self) -> None:
+        """Releases the tab once the load leaves the pads' friction limit."""
+        if self._hold_lost:
+            return
+        self._pinch_load = self.pinch.load(*self.pinch_wrench())
+        self.peak_pinch_load = max(self.peak_pinch_load, self._pinch_load)
+        if self._pinch_load > 1.0:
+            self._hold_lost = True
+            self._raw_data.eq_active[self._pinch_weld] = 0
 
     def holding(self) -> bool:
-        """False once the tab has left the fingers (they closed past it or it is far from the palm)."""
-        # Holding, the pads press into the 6 mm tab by at most ~2 mm each; without it they meet.
-        d = self._raw_data
-        closed = d.qpos[self._finger_qpos].sum() > 1.6 * self.params.tab_half_size[1]
-        offset = d.xpos[self._handle_body] - d.site_xpos[self._grasp_site]
-        return not closed and float(offset @ offset) < 0.06 ** 2
+        """False once the pinch has let go of the tab (its load exceeded the pads' limit)."""
+        return not self._hold_lost
 
     def peeling_boundary(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True peeling boundary: centre point, outward surface normal, and the unit surface tangent

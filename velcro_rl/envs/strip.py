@@ -47,10 +47,20 @@ class StripParams:
     """Stiffness of a hook against displacement in the surface plane; None: ``hook_stiffness``."""
     hook_break_length: float = 0.01
     hook_shear_break_length: float = 0.05
+    hook_damage_onset: float = 1.0
+    """Share of the break displacement at which a node's hooks start to let go (a linear softening
+    to nothing at the break displacement, see ``break_hooks``); 1: all at once."""
     surface_stiffness: float = 2.0e4
     node_mass: float = 0.04 / 216
     drag: float = 0.01
     gravity: float = 9.81
+    newton_iterations: int = 8
+    """Most linearised solves per strip step. One solve is exact for a strip that stays in the same
+    state; a stiff (near-inextensible) strip whose links go taut or slack, or whose hooks just let
+    go, needs a few to reach equilibrium, and a single solve left the handle links wrongly stretched
+    (measured: a 25 kN spike on the handle from a 60 N peel, docs/simulator.md)."""
+    wrench_tolerance: float = 0.05
+    """N: the solves stop once the force on the handle changes by less than this between two."""
     window_columns: int = 12
     """Attached columns beyond the first attached one that are solved for; the rest stay at their
     anchors (a hook's load decays over ~sqrt(link_stiffness / hook_stiffness) columns, 3.5 by
@@ -106,13 +116,32 @@ class Strip:
         """All hooks attached, nodes at their anchors."""
         self.positions = self.anchors.copy()
         self.attached = np.ones(self.num_nodes, bool)
+        self.damage = np.zeros(self.num_nodes)  # share of each node's hooks already let go
         self._handle_response = np.zeros((self._n, 6))  # d(node coordinates)/d(handle motion)
         self._handle_lever = 0.0
-        self.last_passes = 0  # active-set passes of the last step (a diagnostic)
+        self.last_passes = 0  # active-set passes of the last solve (a diagnostic)
+        self.last_iterations = 0  # linearised solves of the last step (a diagnostic)
 
     # ----------------------------------------------------------------------------------------------
     def step(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> None:
-        """Advances the strip by ``dt`` with the handle's attachment points held at ``handle_points``.
+        """Advances the strip by ``dt`` with the handle's attachment points held at ``handle_points``:
+        up to ``newton_iterations`` linearised solves (:meth:`solve_once`, each from where the last
+        one ended), until the force on the handle changes by less than ``wrench_tolerance``.
+        :attr:`last_iterations` says how many it took."""
+        handle_points = np.ascontiguousarray(handle_points, float)
+        handle_centre = np.ascontiguousarray(handle_centre, float)
+        previous = None
+        for iteration in range(1, self.params.newton_iterations + 1):
+            if not self.solve_once(handle_points, handle_centre, dt):
+                break
+            force = self.handle_wrench[:3]
+            if previous is not None and np.abs(force - previous).max() <= self.params.wrench_tolerance:
+                break
+            previous = force.copy()
+        self.last_iterations = iteration
+
+    def solve_once(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> bool:
+        """One linearly implicit Euler step of the strip; False if it diverged (see below).
 
         One linearly implicit Euler step, re-solved with links it overstretched counted taut and
         nodes it pushed through the surface held on it; then a trust region (no node moves more than
@@ -133,26 +162,26 @@ class Strip:
         and the coupling is left as it was: the physics flags the episode as diverged.
         """
         p = self.params
-        handle_points = np.ascontiguousarray(handle_points, float)
-        handle_centre = np.ascontiguousarray(handle_centre, float)
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
         passes = kernels.strip_step(
             self.positions, self.params.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
-            self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.anchors,
+            self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.damage,
+            self.anchors,
             self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness,
             p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step,
             self._line_search_above, self._line_search_steps, positions, self._handle_response, stiffness, wrench,
             self._band)
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
-            return
+            return False
         self.positions = positions
         self.last_passes = passes
         rho = handle_points - handle_centre
         self._handle_lever = float(np.sqrt(np.einsum("ij,ij->i", rho, rho).max()))
         self.handle_stiffness = stiffness
         self.handle_wrench = wrench
+        return True
 
     def step_energy(self, x: np.ndarray, start: np.ndarray, handle_points: np.ndarray, dt: float) -> float:
         """Energy whose minimiser is the backward Euler step from ``start``: springs, hooks,
@@ -161,7 +190,7 @@ class Strip:
         return float(kernels.step_energy(
             np.ascontiguousarray(x, float), np.ascontiguousarray(start, float), p.drag / dt, self._link_a,
             self._link_b, self.rest_lengths, self.handle_nodes, np.ascontiguousarray(handle_points, float),
-            self.handle_rest_lengths, self.attached, self.anchors, self.surface_points, self.normals,
+            self.handle_rest_lengths, self.attached, self.damage, self.anchors, self.surface_points, self.normals,
             p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness, p.surface_stiffness,
             p.node_mass * p.gravity))
 
@@ -178,16 +207,21 @@ class Strip:
                         self._handle_lever)
 
     def break_hooks(self) -> np.ndarray:
-        """Breaks, for good, every attached hook stretched past its strength; returns their indices.
+        """Advances the hooks' damage and breaks, for good, every node whose hooks have all let go;
+        returns their indices.
 
-        Hooks are weak against a pull off the surface and strong in shear (as velcro is): a hook
-        breaks once its displacement leaves the ellipsoid with semi-axis ``hook_break_length`` along
-        the normal and ``hook_shear_break_length`` in the surface plane.
+        Hooks are weak against a pull off the surface and strong in shear (as velcro is): a node's
+        hooks are gone once its displacement leaves the ellipsoid with semi-axis
+        ``hook_break_length`` along the normal and ``hook_shear_break_length`` in the surface plane.
+        Each node stands for the many hook-and-loop engagements of its 2 x 2 cm of tape, which let go
+        one after another: past ``hook_damage_onset`` of the way to the ellipsoid its stiffness falls
+        linearly to zero (:attr:`damage`, a cohesive-zone softening), so the peel front advances
+        smoothly rather than a column at a time.
         """
         p = self.params
         broken = np.empty(self.num_nodes, np.int64)
-        count = kernels.break_hooks(self.positions, self.anchors, self.normals, self.attached,
-                                    p.hook_break_length, p.hook_shear_break_length, broken)
+        count = kernels.break_hooks(self.positions, self.anchors, self.normals, self.attached, self.damage,
+                                    p.hook_break_length, p.hook_shear_break_length, p.hook_damage_onset, broken)
         return broken[:count]
 
     @property

@@ -158,7 +158,7 @@ def _add_spring_block(band, kd, p, q, tension, ux, uy, uz, length, stiffness, si
 # ------------------------------------------------------------------------------------ the step
 @njit(**_JIT)
 def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
-                attached, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight):
+                attached, damage, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight):
     """Energy whose minimiser is the backward Euler step from ``start`` (see ``Strip.step_energy``)."""
     e = 0.0
     for s in range(link_a.size):
@@ -168,19 +168,20 @@ def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, hand
     for r in range(handle_nodes.size):
         i = handle_nodes[r]
         t, _, _, _, _ = _spring(x[i, 0] - handle_points[r, 0], x[i, 1] - handle_points[r, 1],
-                                x[i, 2] - handle_points[r, 2], handle_rest[r], link_k, False)
+                                x[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
         e += 0.5 * t * t / link_k
     for i in range(x.shape[0]):
         depth = 0.0
         stretch_normal = 0.0
+        intact = (1.0 - damage[i]) if attached[i] else 0.0  # share of the node's hooks still engaged
         for c in range(3):
             depth += (x[i, c] - surface_points[i, c]) * normals[i, c]
             if attached[i]:
-                e += 0.5 * hook_shear_k * (x[i, c] - anchors[i, c]) ** 2
+                e += 0.5 * intact * hook_shear_k * (x[i, c] - anchors[i, c]) ** 2
                 stretch_normal += (x[i, c] - anchors[i, c]) * normals[i, c]
             e += 0.5 * drag_over_dt * (x[i, c] - start[i, c]) ** 2
         if attached[i]:  # hooks: hook_shear_k in every direction, hook_k along the normal
-            e += 0.5 * (hook_k - hook_shear_k) * stretch_normal * stretch_normal
+            e += 0.5 * intact * (hook_k - hook_shear_k) * stretch_normal * stretch_normal
         if depth < 0.0:
             e += 0.5 * surface_k * depth * depth
         e += weight * x[i, 2]
@@ -204,7 +205,7 @@ def solved_dofs(attached, rows, window_columns):
 
 @njit(**_JIT)
 def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
-               attached, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
+               attached, damage, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
                slack_tolerance, max_node_step, line_search_above, line_search_steps,
                out_positions, out_response, out_stiffness, out_wrench, band):
     """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
@@ -225,7 +226,7 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     n = solved_dofs(attached, rows, window_columns)
     drag_over_dt = drag / dt
 
-    # Forces at x: links (tension-only), handle links (both ways), hooks, surface penalty, gravity.
+    # Forces at x: links and handle links (tension-only: fabric buckles), hooks, surface penalty, gravity.
     force = np.zeros(ndof)
     tension = np.empty(links)
     unit = np.empty((links, 3))
@@ -244,7 +245,7 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     for r in range(rows):
         i = handle_nodes[r]
         t, ux, uy, uz, ln = _spring(x[i, 0] - handle_points[r, 0], x[i, 1] - handle_points[r, 1],
-                                    x[i, 2] - handle_points[r, 2], handle_rest[r], link_k, False)
+                                    x[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
         h_tension[r], h_length[r] = t, ln
         h_unit[r, 0], h_unit[r, 1], h_unit[r, 2] = ux, uy, uz
         for c in range(3):
@@ -257,13 +258,14 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
             d += (x[i, c] - surface_points[i, c]) * normals[i, c]
         depth[i] = d
         stretch_normal = 0.0
+        intact = (1.0 - damage[i]) if attached[i] else 0.0
         if attached[i]:
             for c in range(3):
                 stretch_normal += (x[i, c] - anchors[i, c]) * normals[i, c]
         for c in range(3):
             if attached[i]:
-                force[3 * i + c] -= hook_shear_k * (x[i, c] - anchors[i, c]) \
-                    + (hook_k - hook_shear_k) * stretch_normal * normals[i, c]
+                force[3 * i + c] -= intact * (hook_shear_k * (x[i, c] - anchors[i, c])
+                                              + (hook_k - hook_shear_k) * stretch_normal * normals[i, c])
             if d < 0.0:
                 force[3 * i + c] -= surface_k * d * normals[i, c]
 
@@ -271,6 +273,7 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     # overstretched counted taut and nodes it pushed through the surface held on it (an active-set
     # iteration, rarely more than one pass; both only add stiffness, never force).
     active = tension > TAUT_TENSION
+    h_active = h_tension > TAUT_TENSION
     on_surface = depth < 0.0
     delta = np.empty(ndof)
     positions = out_positions
@@ -283,18 +286,19 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
                 _add_spring_block(band, kd, link_a[s], link_b[s], tension[s], unit[s, 0], unit[s, 1], unit[s, 2],
                                   length[s], link_k, -1.0)
         for r in range(rows):
-            _add_spring_block(band, kd, handle_nodes[r], -1, h_tension[r], h_unit[r, 0], h_unit[r, 1], h_unit[r, 2],
-                              h_length[r], link_k, 0.0)
+            if h_active[r]:
+                _add_spring_block(band, kd, handle_nodes[r], -1, h_tension[r], h_unit[r, 0], h_unit[r, 1],
+                                  h_unit[r, 2], h_length[r], link_k, 0.0)
         for i in range(nodes):
+            intact = (1.0 - damage[i]) if attached[i] else 0.0
             normal_k = surface_k if on_surface[i] else 0.0
-            if attached[i]:
-                normal_k += hook_k - hook_shear_k
+            normal_k += intact * (hook_k - hook_shear_k)
             if normal_k != 0.0:
                 for r in range(3):
                     for c in range(r + 1):
                         band[3 * i + r, c - r + kd] += normal_k * normals[i, r] * normals[i, c]
             for c in range(3):
-                band[3 * i + c, kd] += drag_over_dt + (hook_shear_k if attached[i] else 0.0)
+                band[3 * i + c, kd] += drag_over_dt + intact * hook_shear_k
         if not banded_cholesky(band, n):
             return SINGULAR
         delta[:n] = force[:n]
@@ -310,6 +314,14 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
                                          positions[b, 2] - positions[a, 2], rest[s], link_k, True)
                 if ln > rest[s] + slack_tolerance:
                     active[s] = True
+                    changed = True
+        for r in range(rows):
+            if not h_active[r]:
+                i = handle_nodes[r]
+                _, _, _, _, ln = _spring(positions[i, 0] - handle_points[r, 0], positions[i, 1] - handle_points[r, 1],
+                                         positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
+                if ln > handle_rest[r] + slack_tolerance:
+                    h_active[r] = True
                     changed = True
         for i in range(nodes):
             if not on_surface[i]:
@@ -332,14 +344,14 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     scale = min(1.0, max_node_step / largest) if largest > 0.0 else 1.0
     if largest > line_search_above:
         energy0 = step_energy(x, x, 0.0, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
-                              attached, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k,
+                              attached, damage, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k,
                               weight)
         for _ in range(line_search_steps):
             positions[:] = x
             for j in range(n):
                 positions[j // 3, j % 3] += scale * delta[j]
             energy = step_energy(positions, x, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points,
-                                 handle_rest, attached, anchors, surface_points, normals, link_k, hook_k,
+                                 handle_rest, attached, damage, anchors, surface_points, normals, link_k, hook_k,
                                  hook_shear_k, surface_k, weight)
             if energy <= energy0 + 1e-4 * scale * slope:
                 break
@@ -367,7 +379,8 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         kg = np.zeros((3, 6))  # K_r G_r
         for i in range(3):
             for j in range(3):
-                k_ij = _spring_block_entry(h_tension[r], h_length[r], link_k, h_unit[r, i], h_unit[r, j], i == j)
+                k_ij = _spring_block_entry(h_tension[r], h_length[r], link_k, h_unit[r, i], h_unit[r, j],
+                                           i == j) if h_active[r] else 0.0
                 for q in range(6):
                     kg[i, q] += k_ij * g[j, q]
         for p in range(6):
@@ -402,7 +415,7 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     for r in range(rows):
         i = handle_nodes[r]
         t, ux, uy, uz, _ = _spring(positions[i, 0] - handle_points[r, 0], positions[i, 1] - handle_points[r, 1],
-                                   positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, False)
+                                   positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
         fx, fy, fz = t * ux, t * uy, t * uz
         rx, ry, rz = (handle_points[r, 0] - handle_centre[0], handle_points[r, 1] - handle_centre[1],
                       handle_points[r, 2] - handle_centre[2])
@@ -437,9 +450,16 @@ def predict(positions, response, motion, lever):
 
 
 @njit(**_JIT)
-def break_hooks(positions, anchors, normals, attached, normal_break, shear_break, out_broken):
-    """Breaks every attached hook whose displacement left the strength ellipsoid; writes their indices
-    into ``out_broken`` and returns how many."""
+def break_hooks(positions, anchors, normals, attached, damage, normal_break, shear_break, onset, out_broken):
+    """Advances the hooks' damage from their displacements and breaks, for good, those fully let go;
+    writes their indices into ``out_broken`` and returns how many.
+
+    A node's displacement is measured against its strength ellipsoid,
+    ``lam = sqrt((max(normal, 0) / normal_break)^2 + shear^2 / shear_break^2)``. Its hooks let go one
+    after another between ``lam = onset`` and ``lam = 1``: ``damage`` (the share gone, never
+    decreasing) becomes ``(lam - onset) / (1 - onset)``, and at ``lam >= 1`` the node is detached.
+    ``onset >= 1`` is the all-at-once snap.
+    """
     count = 0
     for i in range(positions.shape[0]):
         if not attached[i]:
@@ -450,10 +470,13 @@ def break_hooks(positions, anchors, normals, attached, normal_break, shear_break
             d = positions[i, c] - anchors[i, c]
             normal += d * normals[i, c]
             total += d * d
-        shear2 = total - normal * normal
-        load = (max(normal, 0.0) / normal_break) ** 2 + shear2 / shear_break ** 2
-        if load > 1.0:
+        shear2 = max(total - normal * normal, 0.0)
+        lam = math.sqrt((max(normal, 0.0) / normal_break) ** 2 + shear2 / shear_break ** 2)
+        if lam >= 1.0:
             attached[i] = False
+            damage[i] = 1.0
             out_broken[count] = i
             count += 1
+        elif lam > onset:
+            damage[i] = max(damage[i], (lam - onset) / (1.0 - onset))
     return count
