@@ -15,7 +15,9 @@ angle the other way round (0 = along the surface over the attached part): theta 
 
 Sections, all on an untilted flat strip (``Geometry()``):
 
-* ``peel``: for each theta, a closed-loop steady peel. Every primitive the gripper moves by ``delta``
+* ``peel``: for each theta, a closed-loop steady peel, with the strip's end in a clamp (``--clamp-grip``,
+  as in a tensile tester, so the strip and not the gripper is measured; the handle's foot does not
+  touch the table, so the flap's end can run down to the surface). Every primitive the gripper moves by ``delta``
   toward the point ``B + (|G - B| + delta) u(theta)`` (``B`` the true peeling boundary, ``G`` the
   grasp point, ``u(theta) = cos(theta) (-b) + sin(theta) n``), which holds the flap at theta while
   pulling. The net fingertip force ``|f1 + f2|`` of every tactile sample taken while the peeled
@@ -64,11 +66,17 @@ def kendall_force(theta_deg, f90: float, ea: float) -> np.ndarray:
     return ea * (np.sqrt(c * c + 2.0 * f90 / ea) - c)
 
 
-def _make_physics(**model_kwargs):
+def _make_physics(clamp: bool = False, **model_kwargs):
+    """A reset flat-strip environment; ``clamp``: the handle's foot no longer touches the table, so
+    the clamp can run the flap's end down to the surface (a 180-degree peel lays the flap flat)."""
     from velcro_rl.envs import Geometry, load
 
     env = load(Geometry(), privileged=True, **model_kwargs)
     env.reset()
+    if clamp:
+        model = env.physics.model.ptr
+        foot = model.geom("handle_foot").id
+        model.geom_contype[foot] = model.geom_conaffinity[foot] = 0
     return env
 
 
@@ -89,9 +97,9 @@ def _status(physics) -> str | None:
 
 
 def steady_peel(theta_deg: float, delta: float, nsteps: int, max_primitives: int, steady: tuple[float, float],
-                **model_kwargs) -> dict:
+                clamp: bool = True, **model_kwargs) -> dict:
     """One closed-loop peel at ``theta_deg`` (module docstring); forces while ``steady[0] <= eta < steady[1]``."""
-    env = _make_physics(**model_kwargs)
+    env = _make_physics(clamp, **model_kwargs)
     ph = env.physics
     th = np.radians(theta_deg)
     steady_forces, all_peaks = [], []
@@ -170,9 +178,10 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--angles", default=",".join(str(a) for a in ANGLES), help="deg, comma-separated")
     p.add_argument("--max-primitives", type=int, default=300)
-    p.add_argument("--clamp-grip", type=float, default=200.0,
+    p.add_argument("--clamp-grip", type=float, default=400.0,
                    help="N per finger for the constant-angle peels: a clamp, as a tensile tester's jaws, so the "
-                        "strip, not the pinch, is measured (0: the task's grip) [200, the motors' limit]")
+                        "strip, not the pinch, is measured; the handle's foot is also lifted off the table "
+                        "(0: the task's grip and foot) [400]")
     p.add_argument("--steady-from", type=float, default=0.2, help="peeled fraction where the steady part starts")
     p.add_argument("--steady-to", type=float, default=0.8, help="peeled fraction where it ends")
     p.add_argument("--out", type=Path, default=_common.REPO / "benchmarks" / "out" / "peel_test")
@@ -208,7 +217,8 @@ def main(argv=None) -> dict:
     runs = []
     clamp = {**kw, "grip_force": args.clamp_grip} if args.clamp_grip > 0 else kw
     for theta in args.angles:
-        r = steady_peel(theta, delta, nsteps, args.max_primitives, (args.steady_from, args.steady_to), **clamp)
+        r = steady_peel(theta, delta, nsteps, args.max_primitives, (args.steady_from, args.steady_to),
+                        clamp=args.clamp_grip > 0, **clamp)
         runs.append(r)
         mean = "-" if r["mean_force_N"] is None else f"{r['mean_force_N']:6.1f}"
         peak = "-" if r["peak_force_N"] is None else f"{r['peak_force_N']:6.1f}"

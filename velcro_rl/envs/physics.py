@@ -17,6 +17,12 @@ _BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjt
                                     mujoco.mjtWarning.mjWARN_BADQACC))
 
 
+DIVERGED_PINCH_LOAD = 3.0
+"""Pinch loads above this many times the pinch's limit at one check are flagged as divergence: the
+load rises with the gripper's motion, so it crosses 1 (the pinch lets go) well before; measured,
+such jumps came from the strip solver under pulls of several hundred newtons (docs/simulator.md)."""
+
+
 class VelcroPhysics(engine.Physics):
     """MuJoCo physics of the velcro scene with the strip's own implicit integrator (``strip.py``).
 
@@ -352,11 +358,17 @@ class VelcroPhysics(engine.Physics):
         return self._pinch_load
 
     def _check_pinch(self) -> None:
-        """Releases the tab once the load leaves the pads' friction limit."""
+        """Releases the tab once the load leaves the pads' friction limit.
+
+        A load of more than ``DIVERGED_PINCH_LOAD`` times the limit at one check (checks are 33 ms
+        apart) is no peel but a failed solve: the episode is flagged as diverged, not as a lost hold.
+        """
         if self._hold_lost:
             return
         self._pinch_load = self.pinch.load(*self.pinch_wrench())
         self.peak_pinch_load = max(self.peak_pinch_load, self._pinch_load)
+        if self._pinch_load > DIVERGED_PINCH_LOAD:
+            self.diverged = True
         if self._pinch_load > 1.0:
             self._hold_lost = True
             self._raw_data.eq_active[self._pinch_weld] = 0
