@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,3 +58,37 @@ def test_sim_speed_quick():
         assert key in case, key
     assert case["action_ms"] > 0 and case["mj_step_us"] > 0
     assert case["episode_s"] >= case["max_actions"] * case["action_ms"] / 1000
+
+
+@pytest.mark.timeout(60)
+def test_peel_test_quick(tmp_path):
+    result = _run("peel_test.py", "--out", str(tmp_path))
+    assert result["benchmark"] == "peel_test"
+    for key in ("angles_deg", "mean_force_N", "peak_force_N", "kendall_F90_N", "lift_success", "lift_peak_N",
+                "hold_N"):
+        assert key in result, key
+    assert result["angles_deg"] == [90.0] and result["mean_force_N"][0] > 0
+    assert result["kendall_F90_N"] == result["mean_force_N"][0]
+    assert result["lift_success"] is False and result["hold_N"] > 0
+    assert (tmp_path / "peel_test.png").stat().st_size > 0
+
+
+@pytest.mark.timeout(90)
+def test_blind_policies_quick(tmp_path):
+    result = _run("blind_policies.py", "--out", str(tmp_path), timeout=80.0)
+    assert result["benchmark"] == "blind_policies"
+    assert set(result["lift"]) == {"case1", "case2", "case3"}
+    assert len(result["directions"]) == 2 and set(result["directions_best"]) == {"case2", "case3"}
+    details = json.loads((tmp_path / "blind_policies.json").read_text())
+    assert len(details["episodes"]) == 3 + 2 * 2
+
+
+def test_hemisphere_directions_cover_the_upper_hemisphere_evenly():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from blind_policies import hemisphere_directions
+
+    d = hemisphere_directions(26)
+    assert d.shape == (26, 3) and (d[:, 2] > 0).all()
+    assert abs(np.linalg.norm(d, axis=1) - 1).max() < 1e-12
+    assert abs(d[:, 2].mean() - 0.5) < 1e-12  # uniform in z: equal areas
+    assert np.linalg.norm(d[:, :2].mean(0)) < 0.1  # no azimuth favoured

@@ -402,6 +402,21 @@ def test_pinch_slips_twists_and_tips_at_its_friction_limits():
         Pinch(squeeze=0.0, friction=1.2, half_size=(0.02, 0.02))
 
 
+@pytest.mark.parametrize("times_the_limit, diverged", [(1.5, False), (3.5, True)])
+def test_a_pinch_load_far_past_its_limit_is_flagged_as_divergence(monkeypatch, times_the_limit, diverged):
+    """Just past the limit the pinch lets go (a lost hold); several times past it at one check is a
+    failed solve, and the episode ends flagged as diverged."""
+    env = load(Geometry())
+    env.reset()
+    physics = env.physics
+    load_force = np.array([0.0, 0.0, times_the_limit * physics.pinch.slip_force])
+    monkeypatch.setattr(physics, "pinch_wrench", lambda: (load_force, np.zeros(3)))
+    timestep = env.step(PULL_UP)
+    assert timestep.last() and not physics.holding()
+    expected = spec.Outcome.DIVERGED if diverged else spec.Outcome.LOST_HOLD
+    assert env.task.outcome == expected and timestep.discount == 0.0
+
+
 def test_the_hold_is_lost_when_the_pull_exceeds_what_the_pinch_carries():
     """On hooks that never break, a straight lift pulls until friction gives way: 2 x 1.2 x 65 N."""
     env = load(Geometry(), hook_break_length=10.0, hook_shear_break_length=10.0)
