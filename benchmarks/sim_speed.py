@@ -13,6 +13,8 @@ For each test case (its fixed test geometries, in order, one env for all of them
   when an episode ends (random pulls often lose the hold early). An episode's last action is excluded
   (a lost hold stops the move early, so it is cheaper than a full one; counted in
   ``terminal_actions_excluded``); median and p90 over actions, and the median of the per-repeat medians;
+* ``episode_measured_s``: the median wall time of the episodes that ended within the timed actions
+  (reset plus every action; with ``--policy geom_greedy`` these are whole peels);
 * ``episode_s``: the cost of a full 200-action episode, computed explicitly as
   ``reset_s + max_actions * median action_ms`` (a random policy rarely survives 200 actions, so this is
   the estimate, not a measured episode);
@@ -89,19 +91,31 @@ def measure_case(case: int, args) -> dict:
         env.close()
 
     it = iter(geoms * (1 + 10_000 // len(geoms)))
-    env = load(lambda rng: next(it), **extra)
+    env = load(lambda rng: next(it), privileged=args.policy == "geom_greedy", **extra)
     params = env.task.params
     rng = np.random.default_rng(args.seed)
+    if args.policy == "geom_greedy":
+        from velcro_rl.baselines import GeomGreedy
+
+        greedy = GeomGreedy()
+
+        def choose(timestep):
+            return greedy(timestep)
+    else:
+        def choose(timestep):
+            return int(rng.integers(6))
+    episode_walls, episode_start = [], None
 
     repeat_medians, all_actions, resets, episodes, terminal, cpu_actions = [], [], [], 0, [], []
     for _ in range(args.repeats):
         actions = []
         t0 = time.perf_counter()
+        episode_start = t0
         ts = env.reset()
         resets.append(time.perf_counter() - t0)
         episodes += 1
         while len(actions) < args.actions:
-            a = int(rng.integers(6))
+            a = choose(ts)
             c0 = time.process_time()
             t0 = time.perf_counter()
             ts = env.step(a)
@@ -113,7 +127,9 @@ def measure_case(case: int, args) -> dict:
             else:
                 terminal.append(elapsed)
             if ts.last():
+                episode_walls.append(time.perf_counter() - episode_start)  # reset + every action, measured
                 t0 = time.perf_counter()
+                episode_start = t0
                 ts = env.reset()
                 resets.append(time.perf_counter() - t0)
                 episodes += 1
@@ -162,7 +178,7 @@ def measure_case(case: int, args) -> dict:
                 instrument(True)
             before = dict(counts), len(mj_times), len(strip_times)
             t0 = time.perf_counter()
-            ts = env.step(int(rng.integers(6)))
+            ts = env.step(choose(ts))
             elapsed = time.perf_counter() - t0
             if ts.last():  # a move cut short by a lost hold: keep only full-length actions
                 counts.update(before[0])
@@ -227,6 +243,8 @@ def measure_case(case: int, args) -> dict:
         "episodes_started": episodes,
         "episode_s": reset_s + params.max_actions * action_ms / 1000,
         "episode_s_formula": f"reset_s + {params.max_actions} * action_ms",
+        "episodes_measured": len(episode_walls),
+        "episode_measured_s": _median(episode_walls),
         "max_actions": params.max_actions,
         "mj_step_us": 1e6 * float(np.median(step_times)),
         "mujoco_steps_per_action": counts["mj"] / n_act if original_mj is not None else params.steps_per_action,
@@ -252,6 +270,9 @@ def parse_args(argv=None):
     p.add_argument("--mj-steps", type=int, default=200)
     p.add_argument("--mj-repeats", type=int, default=5)
     p.add_argument("--seed", type=int, default=0, help="seed of the fixed random policy [0]")
+    p.add_argument("--policy", choices=("random", "geom_greedy"), default="random",
+                   help="random: uniform over the 6 actions (lightly peeled states, lost holds); geom_greedy: "
+                        "peels whole strips, so every peeled extent is timed and episodes complete [random]")
     p.add_argument("--max-actions", type=int, default=None, help="override the task's max_actions")
     p.add_argument("--cpu", type=int, default=None, help="CPU to pin to [first allowed]")
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
@@ -269,7 +290,8 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     cpu = pin_to_one_cpu(args.cpu)
     machine = machine_info()
-    print(f"velcro simulator speed: one core (pinned to CPU {cpu}), fixed random policy seed {args.seed}, "
+    policy = f"fixed random policy seed {args.seed}" if args.policy == "random" else "geom_greedy policy"
+    print(f"velcro simulator speed: one core (pinned to CPU {cpu}), {policy}, "
           f"{args.repeats} x {args.actions} actions per case, load avg {machine.get('load_avg_1min')}")
     results = {}
     for case in args.cases:
@@ -286,6 +308,8 @@ def main(argv=None) -> dict:
               f"without the other processes sharing the core; 200-action episode {r['episode_cpu_s']:.2f} s)")
         print(f"  per {r['max_actions']}-action episode {r['episode_s']:8.2f} s   ({r['episode_s_formula']})   "
               f"target <= {TARGET_EPISODE_S:g} s: {ok_e}")
+        if r["episode_measured_s"] is not None:
+            print(f"  measured episodes      {r['episode_measured_s']:8.2f} s   (median of {r['episodes_measured']})")
         print(f"  mj_step alone          {r['mj_step_us']:8.1f} us   (CPU {r['mj_step_cpu_us']:.1f} us; nv {r['nv']}, "
               f"dt {1000 * r['timestep_s']:.3f} ms)")
         if r["mj_step_cpu_us_noslip_off"] is not None:
@@ -303,7 +327,8 @@ def main(argv=None) -> dict:
               f"{100 * share_strip if share_strip is not None else float('nan'):.0f} % "
               f"(instrumented pass, {r['instrumented_action_ms']:.1f} ms/action)")
     wall = time.perf_counter() - start
-    final = {"benchmark": "sim_speed", "quick": args.quick, "policy": f"uniform random, seed {args.seed}",
+    final = {"benchmark": "sim_speed", "quick": args.quick, "policy": (f"uniform random, seed {args.seed}" if args.policy == "random"
+                                                               else "geom_greedy (privileged)"),
              "cpu_pinned": cpu, "targets": {"action_ms": TARGET_ACTION_MS, "action_ms_aim": AIM_ACTION_MS,
                                             "episode_s": TARGET_EPISODE_S},
              "cases": results, "machine": machine, "wall_s": round(wall, 1)}
