@@ -163,6 +163,8 @@ def _plot(angles, means, peaks, f90, ea, lift, hold, path: Path) -> None:
     ax.plot([0], [lift["peak_force_N"]], "x", color="tab:red", ms=9,
             label=f"straight lift: {lift['outcome'].replace('_', ' ')}, peak {lift['peak_force_N']:.0f} N")
     ax.set_xlim(-5, 185)
+    shown = [v for v in list(peaks) + [hold, lift["peak_force_N"]] if v is not None]
+    ax.set_ylim(0, 1.4 * max(shown))
     ax.set_xlabel("peel angle theta (deg; 180 = folded back over the attached part)")
     ax.set_ylabel("net fingertip force (N)")
     ax.set_title("peel test, flat strip")
