@@ -275,6 +275,18 @@ def test_geom_greedy_swings_a_low_flap_back_instead_of_lifting():
         GeomGreedy(lead=0.0)
 
 
+@pytest.mark.parametrize("case, index", [(2, 16), (2, 18), (3, 3)])
+def test_geom_greedy_does_not_dither_on_a_short_or_slack_flap(case, index):
+    """Geometries where earlier rules went back and forth until the time limit (measured: 200
+    actions, 0-25 % peeled): heading for the target alternated with swinging the flap back."""
+    env = load(test_set(case)[index], privileged=True)
+    policy = GeomGreedy()
+    timestep = env.reset()
+    while not timestep.last():
+        timestep = env.step(policy(timestep))
+    assert env.task.outcome == spec.Outcome.SUCCESS
+
+
 def test_strip_coupling_interval_matches_every_step_solving():
     """Solving the strip every 3 or 7 MuJoCo steps (7 is the default), with the linearised handle
     coupling and its predictor, peels like solving it at every MuJoCo step (measured on the stiff

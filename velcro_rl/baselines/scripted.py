@@ -43,11 +43,13 @@ class GeomGreedy:
     Args:
       peel_angle: flap angle theta to hold, in degrees (0, 180).
       lead: how far beyond its current distance from the boundary the target lies (m).
-      tolerance: how far (degrees) the flap may fall below ``peel_angle`` before only moves toward
-        the attached part are allowed.
+      tolerance: how far (degrees) the flap may fall below ``peel_angle`` before it is swung back;
+        while heading for the target, moves that would take it there are avoided.
+      step: length of one primitive (m); the task's ``delta``.
     """
 
-    def __init__(self, peel_angle: float = 80.0, lead: float = 0.015, tolerance: float = 10.0):
+    def __init__(self, peel_angle: float = 80.0, lead: float = 0.015, tolerance: float = 10.0,
+                 step: float = 0.015):
         if not 0.0 < peel_angle < 180.0:
             raise ValueError(f"GeomGreedy.peel_angle must lie in (0, 180) degrees, got {peel_angle!r}")
         if not lead > 0.0:
@@ -55,6 +57,7 @@ class GeomGreedy:
         self.peel_angle = float(peel_angle)
         self.lead = float(lead)
         self.tolerance = float(tolerance)
+        self.step = float(step)
         self._flap_length = None
         self._last_point = None
 
@@ -95,13 +98,23 @@ class GeomGreedy:
             self._flap_length, self._last_point = float(np.linalg.norm(gripper - point)), point
         self._flap_length += float(np.linalg.norm(point - self._last_point))
         self._last_point = point
-        alignment = _DIRECTIONS @ (self.target(observation) - gripper)
-        if self.flap_angle(observation) < self.peel_angle - self.tolerance:
-            along, up = _DIRECTIONS @ tangent, _DIRECTIONS @ normal
-            swing = (along > 0.0) & (up < 0.8)  # toward the attached part, and not a lift
+        # The flap's angle after each primitive, seen from B as it is now.
+        moved = gripper[None, :] + self.step * _DIRECTIONS - point[None, :]
+        after = np.degrees(np.arctan2(moved @ normal, moved @ -tangent))
+        low = self.peel_angle - self.tolerance
+        if self.flap_angle(observation) < low:
+            # Swing back: of the moves toward the attached part that are not a lift, the one that
+            # raises the angle most.
+            swing = (_DIRECTIONS @ tangent > 0.0) & (_DIRECTIONS @ normal < 0.8)
             if not swing.any():
                 return best_aligned_action(tangent)
-            alignment = np.where(swing, alignment, -np.inf)
+            return int(np.argmax(np.where(swing, after, -np.inf)))
+        alignment = _DIRECTIONS @ (self.target(observation) - gripper)
+        # Heading for the target, a primitive that would itself drop the flap below the band is not
+        # taken: on a short flap one primitive swings the angle by tens of degrees, and heading for
+        # the target then alternated with swinging back (measured: 200 actions without a hook broken).
+        if (after >= low).any():
+            alignment = np.where(after >= low, alignment, -np.inf)
         return int(np.argmax(alignment))
 
     @staticmethod
