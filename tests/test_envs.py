@@ -275,7 +275,7 @@ def test_geom_greedy_swings_a_low_flap_back_instead_of_lifting():
         GeomGreedy(lead=0.0)
 
 
-@pytest.mark.parametrize("case, index", [(2, 16), (2, 18), (3, 3)])
+@pytest.mark.parametrize("case, index", [(2, 16), (2, 18), (3, 3), (3, 32), (3, 33)])
 def test_geom_greedy_does_not_dither_on_a_short_or_slack_flap(case, index):
     """Geometries where earlier rules went back and forth until the time limit (measured: 200
     actions, 0-25 % peeled): heading for the target alternated with swinging the flap back."""

@@ -110,11 +110,13 @@ class GeomGreedy:
                 return best_aligned_action(tangent)
             return int(np.argmax(np.where(swing, after, -np.inf)))
         alignment = _DIRECTIONS @ (self.target(observation) - gripper)
-        # Heading for the target, a primitive that would itself drop the flap below the band is not
-        # taken: on a short flap one primitive swings the angle by tens of degrees, and heading for
-        # the target then alternated with swinging back (measured: 200 actions without a hook broken).
-        if (after >= low).any():
-            alignment = np.where(after >= low, alignment, -np.inf)
+        # Heading for the target, a primitive that would itself drop the flap into the lower half of
+        # the band is not taken: on a short flap one primitive swings the angle by tens of degrees,
+        # and heading for the target then alternated with swinging back (measured: 200 actions
+        # without a hook broken). Half the band is the margin for the gripper's own tracking.
+        keep = after >= self.peel_angle - 0.5 * self.tolerance
+        if keep.any():
+            alignment = np.where(keep, alignment, -np.inf)
         return int(np.argmax(alignment))
 
     @staticmethod
