@@ -165,6 +165,16 @@ def jsonable(o):
     return o
 
 
+def save_and_emit(path: Path, result: dict, **details) -> dict:
+    """Writes ``result`` plus ``details`` (the per-run rows) as strict JSON to ``path``, prints
+    ``result`` as the LAST stdout line (:func:`emit_json`) and returns it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(jsonable({**result, **details}), f, indent=1)
+    emit_json(result)
+    return result
+
+
 def emit_json(result: dict) -> None:
     """Prints ``result`` as one strict JSON line, flushed: the benchmarks' LAST stdout line."""
     sys.stdout.flush()

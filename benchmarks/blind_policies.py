@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
-from _common import emit_json, machine_info  # noqa: E402
+from _common import machine_info, save_and_emit  # noqa: E402
 
 SECTIONS = ("lift", "directions")
 
@@ -158,11 +158,7 @@ def main(argv=None) -> dict:
         print("best direction:", {k: f"{100 * v:.0f} %" for k, v in result["directions_best"].items()})
     result["machine"] = machine
     result["wall_s"] = round(time.perf_counter() - start, 1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "blind_policies.json", "w") as f:
-        json.dump(_common.jsonable({**result, "episodes": rows}), f, indent=1)
-    emit_json(result)
-    return result
+    return save_and_emit(args.out / "blind_policies.json", result, episodes=rows)
 
 
 if __name__ == "__main__":

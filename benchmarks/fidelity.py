@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
-import json
 import os
 import signal
 import sys
@@ -60,7 +59,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
-from _common import emit_json, machine_info, pre_peel, primitive, pull_direction, straight_pull  # noqa: E402
+from _common import machine_info, pre_peel, primitive, pull_direction, straight_pull  # noqa: E402
 
 SECTIONS = ("baselines", "void", "cone", "ambiguity")
 THRESHOLD_SWEEP = (5.0, 10.0, 15.0, 20.0)
@@ -666,10 +665,7 @@ def main(argv=None) -> dict:
     final = {"benchmark": "fidelity", "sections": args.only, "episodes": args.episodes, "quick": args.quick,
              **headline(results), "params": params, "machine": machine, "section_wall_s": timings,
              "wall_s": round(wall, 1), "out": str(args.out)}
-    with open(args.out / "fidelity.json", "w") as f:
-        json.dump(_common.jsonable({**final, "details": results}), f, indent=1)
-    emit_json(final)
-    return final
+    return _common.save_and_emit(args.out / "fidelity.json", final, details=results)
 
 
 if __name__ == "__main__":

@@ -55,7 +55,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
-from _common import emit_json, machine_info, net_force  # noqa: E402
+from _common import machine_info, net_force, save_and_emit  # noqa: E402
 
 ANGLES = (30, 45, 60, 90, 120, 150, 180)
 
@@ -261,15 +261,11 @@ def main(argv=None) -> dict:
                    "pad_friction": model.pad_friction, "delta": delta},
         "machine": machine, "wall_s": round(time.perf_counter() - start, 1),
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "peel_test.json", "w") as f:
-        json.dump(_common.jsonable({**result, "runs": runs, "lift": lift, "hold": hold}), f, indent=1)
-    for path in {args.out / "peel_test.png", *( [args.figure] if args.figure else [])}:
+    for path in {args.out / "peel_test.png", *([args.figure] if args.figure else [])}:
         _plot(args.angles, means, peaks, f90, ea, lift, hold["peak_force_N"], path)
     print(f"Kendall F90 {f90} N, EA {ea:.0f} N; monotone {monotone}; F30/F90 {result['F30_over_F90']}; "
           f"lift peak / hold {result['lift_peak_over_hold']}")
-    emit_json(result)
-    return result
+    return save_and_emit(args.out / "peel_test.json", result, runs=runs, lift=lift, hold=hold)
 
 
 if __name__ == "__main__":
