@@ -72,7 +72,14 @@ reaches the void) 17 % of primitives are then weak and tau = 8 macro-steps avera
 decisions); the first candidate, 5 N (a bit above one hook's 4 N break force), left 6 % weak and
 macro-steps of exactly 1.0 primitive, i.e. a multi-step agent that silently acts as a single-step one. Re-check with ``benchmarks/collection.py --force-stats`` and the void map whenever the
 simulator's stiffnesses or grip change. With ``force_measure="finger"`` the threshold must exceed the grip
-force (60 N per pad at c658892), otherwise no primitive is ever weak."""
+force (65 N per pad), otherwise no primitive is ever weak.
+
+Re-checked on the recalibrated mechanics (2026-12-15, commit 0103fdb, same void map): at eta = 0 every
+pull peaks at 11.8 N or more (38.7 N or more except the pull along the surface over the strip); at
+eta >= 0.1 the slack moves peak at 1.0-1.5 N and the pulls that load the strip at 26-177 N, with the
+45-90 degree pulls of a partly peeled strip (3.8-23.5 N) in between. 15 N still separates the slack
+from the load. In the first 45-minute case-2 run the multi-step agent repeated on 9 % of its
+decisions (1.09 primitives per decision)."""
 FORCE_MEASURES = ("net", "finger")
 
 _F1 = slice(0, 3)
