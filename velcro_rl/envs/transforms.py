@@ -78,8 +78,8 @@ Re-checked on the recalibrated mechanics (2026-12-15, commit 0103fdb, same void 
 pull peaks at 11.8 N or more (38.7 N or more except the pull along the surface over the strip); at
 eta >= 0.1 the slack moves peak at 1.0-1.5 N and the pulls that load the strip at 26-177 N, with the
 45-90 degree pulls of a partly peeled strip (3.8-23.5 N) in between. 15 N still separates the slack
-from the load. In the first 45-minute case-2 run the multi-step agent repeated on 9 % of its
-decisions (1.09 primitives per decision)."""
+from the load. In the first 45-minute case-2 run the multi-step agent averaged 1.09
+primitives per decision."""
 FORCE_MEASURES = ("net", "finger")
 
 _F1 = slice(0, 3)
