@@ -28,14 +28,14 @@ class GeomGreedy:
     The flap is as long as the peeled strip: ``L`` is the larger of ``|G - B|`` and the length at
     the episode's start plus the distance ``B`` has travelled since, so a slack flap is pulled
     taut rather than chased around (aiming at ``|G - B|`` alone, the gripper went back and forth
-    over a slack flap until the time limit). Moving toward the target both pulls (the flap lengthens by the lead) and swings the flap
-    back to ``peel_angle`` when the boundary has run ahead, or when a cylinder has turned the
-    surface under it.
+    over a slack flap until the time limit). Moving toward the target both pulls (the flap
+    lengthens by the lead) and swings the flap back to ``peel_angle`` when the boundary has run
+    ahead, or when a cylinder has turned the surface under it; a primitive that would itself drop
+    the flap into the lower half of the band is not taken.
 
     Once the flap has fallen more than ``tolerance`` below ``peel_angle``, the policy swings it back:
-    it takes only primitives that move toward the attached part and are not a lift
-    (``a . b > 0`` and ``a . n < 0.8``), which raise the flap's angle.
-    With six axis-aligned primitives and a strip running diagonally to the world axes, the
+    of the primitives toward the attached part that are not a lift (``a . b > 0`` and
+    ``a . n < 0.8``), the one that raises the flap's angle most. With six axis-aligned primitives and a strip running diagonally to the world axes, the
     best-aligned primitive is otherwise the lift, and a lift at a falling angle peels ever faster
     ahead of the gripper (measured at 60 degrees without this rule: the flap fell from 65 to 32
     degrees in five primitives and the pinch let go).
@@ -75,20 +75,10 @@ class GeomGreedy:
         length = max(float(np.linalg.norm(gripper - point)), self._flap_length or 0.0)
         return point + (length + self.lead) * self.flap_direction(observation)
 
-    def steady_direction(self, observation) -> np.ndarray:
-        """Unit gripper velocity of a steady peel at ``peel_angle`` on a flat inextensible strip:
-        ``(1 - cos theta) b + sin theta n``, normalised (per unit of peeled length the front moves
-        by ``b`` and the flap's end by ``b`` plus the flap's own lengthening along ``u``)."""
-        _, normal, tangent = self._boundary(observation)
-        theta = np.radians(self.peel_angle)
-        direction = (1.0 - np.cos(theta)) * tangent + np.sin(theta) * normal
-        return direction / np.linalg.norm(direction)
-
     def flap_angle(self, observation) -> float:
         """Current flap angle (degrees): of the grasp point seen from the boundary, from ``-b``."""
         point, normal, tangent = self._boundary(observation)
-        flap = np.asarray(observation[spec.POSITION][:3], float) - point
-        return float(np.degrees(np.arctan2(flap @ normal, flap @ -tangent)))
+        return float(_flap_angles(np.asarray(observation[spec.POSITION][:3], float) - point, normal, tangent))
 
     def __call__(self, timestep: dm_env.TimeStep) -> int:
         observation = timestep.observation
@@ -99,10 +89,9 @@ class GeomGreedy:
         self._flap_length += float(np.linalg.norm(point - self._last_point))
         self._last_point = point
         # The flap's angle after each primitive, seen from B as it is now.
-        moved = gripper[None, :] + self.step * _DIRECTIONS - point[None, :]
-        after = np.degrees(np.arctan2(moved @ normal, moved @ -tangent))
+        after = _flap_angles(gripper[None, :] + self.step * _DIRECTIONS - point[None, :], normal, tangent)
         low = self.peel_angle - self.tolerance
-        if self.flap_angle(observation) < low:
+        if _flap_angles(gripper - point, normal, tangent) < low:
             # Swing back: of the moves toward the attached part that are not a lift, the one that
             # raises the angle most.
             swing = (_DIRECTIONS @ tangent > 0.0) & (_DIRECTIONS @ normal < 0.8)
@@ -125,6 +114,11 @@ class GeomGreedy:
             return tuple(np.asarray(observation[key], float) for key in spec.PRIVILEGED_KEYS)
         except KeyError:
             raise ValueError("GeomGreedy needs the privileged observations: load(..., privileged=True)") from None
+
+
+def _flap_angles(flap: np.ndarray, normal: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+    """Angle (degrees) of flap vector(s) from the boundary, measured from ``-tangent`` toward ``normal``."""
+    return np.degrees(np.arctan2(flap @ normal, flap @ -tangent))
 
 
 def upper_hemisphere_direction(rng: np.random.Generator) -> np.ndarray:

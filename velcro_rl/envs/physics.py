@@ -213,8 +213,9 @@ class VelcroPhysics(engine.Physics):
             if self._steps_since_strip == self.strip_interval:
                 self._refresh_strip(self._raw_model.opt.timestep * self.strip_interval)
             if self._step_in_move % self.substeps == 0:
-                self.tactile_samples.append(self.fingertip_wrenches().ravel())
-                self._check_pinch()
+                load = self.pinch_wrench()  # read once: the tactile sample and the pinch check share it
+                self.tactile_samples.append(self.fingertip_wrenches(load).ravel())
+                self._check_pinch(load)
 
     def _advance(self, steps: int, hold_servos: bool = False) -> None:
         """``steps`` MuJoCo steps along the planned move (servo targets unchanged with
@@ -343,12 +344,13 @@ class VelcroPhysics(engine.Physics):
         rotation = d.xmat[self._palm_body].reshape(3, 3)
         return rotation.T @ values[:3], 0.5 * values[3:]
 
-    def fingertip_wrenches(self) -> np.ndarray:
+    def fingertip_wrenches(self, load: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """[2, 6] force (N) and torque about the fingertip (N m) that the tab exerts on each pad
-        (left, right), world frame: half the pinch's load each, plus the squeeze (``Pinch``)."""
+        (left, right), world frame: half the pinch's load each, plus the squeeze (``Pinch``).
+        ``load``: :meth:`pinch_wrench` if already read."""
         if self._hold_lost:
             return np.zeros((2, 6))
-        force, torque = self.pinch_wrench()
+        force, torque = self.pinch_wrench() if load is None else load
         local = self.pinch.finger_wrenches(force, torque)
         rotation = self._raw_data.xmat[self._palm_body].reshape(3, 3)
         return np.concatenate([local[:, :3] @ rotation.T, local[:, 3:] @ rotation.T], axis=1)
@@ -357,7 +359,7 @@ class VelcroPhysics(engine.Physics):
         """The pinch's load at the last check against its limit (``Pinch.load``; above 1 it let go)."""
         return self._pinch_load
 
-    def _check_pinch(self) -> None:
+    def _check_pinch(self, load: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Releases the tab once the load leaves the pads' friction limit.
 
         A load of more than ``DIVERGED_PINCH_LOAD`` times the limit at one check (checks are 33 ms
@@ -365,7 +367,7 @@ class VelcroPhysics(engine.Physics):
         """
         if self._hold_lost:
             return
-        self._pinch_load = self.pinch.load(*self.pinch_wrench())
+        self._pinch_load = self.pinch.load(*(self.pinch_wrench() if load is None else load))
         self.peak_pinch_load = max(self.peak_pinch_load, self._pinch_load)
         if self._pinch_load > DIVERGED_PINCH_LOAD:
             self.diverged = True

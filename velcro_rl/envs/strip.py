@@ -146,7 +146,7 @@ class Strip:
         One linearly implicit Euler step, re-solved with links it overstretched counted taut and
         nodes it pushed through the surface held on it; then a trust region (no node moves more than
         2 cm) and, for node moves over 2 mm, a backtracking line search on :meth:`step_energy`.
-        The step minimises that energy, which is convex apart from the handle links, so the solve
+        The step minimises that energy, which is convex (every spring is tension-only), so the solve
         gives a descent direction; the line search keeps a bad linearisation (just after hooks let
         go) from throwing a nearly slack flap, which would otherwise snap taut with a spurious force
         spike.

@@ -334,7 +334,7 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         if not changed:
             break
 
-    # Trust region and backtracking line search on the (convex, bar the handle links) step energy:
+    # Trust region and backtracking line search on the (convex) step energy:
     # they keep a bad linearisation, e.g. just after hooks let go, from throwing the strip.
     largest = 0.0
     slope = 0.0
