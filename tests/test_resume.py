@@ -256,7 +256,7 @@ def test_sigterm_checkpoints_before_exit(tmp_path):
         assert time.monotonic() < deadline, "no checkpoint in time"
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 0, proc.stderr.read()[-4000:]
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM, proc.stderr.read()[-4000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["interrupted"] is True
     state, _ = ck.load_checkpoint(run_dir)

@@ -7,19 +7,21 @@ Layout::
         step_000000012345/
             state.pt            torch.save'd dict (networks, optimiser, counters, RNG, config, ...)
             replay/             optional extra payloads written by callbacks (e.g. the replay buffer)
-            manifest.json       step, sha256 and size of state.pt, list of extras
+            manifest.json       step, sha256 and size of state.pt, extras and the size of each of their files
 
 A checkpoint is first written into a hidden temporary directory, flushed to disk, then renamed
 into place (``os.replace``) and only then published in ``LATEST`` (temp file + ``os.replace``).
 A process killed at any moment therefore leaves the previous checkpoint intact; a half-written
-one is an ignored ``.tmp-*`` directory. Loading verifies the manifest's checksum and raises
-:class:`CheckpointError` with the offending path when anything is missing or corrupt.
+one is an ignored ``.tmp-*`` directory. Loading verifies the manifest (state.pt's size and checksum,
+every extra file's size) and raises :class:`CheckpointError` naming the offending file and what is
+wrong with it, and the newest older checkpoint that is intact; ``fallback=True`` uses that one instead.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import random
 import shutil
@@ -36,6 +38,8 @@ LATEST = "LATEST"
 STATE_FILE = "state.pt"
 MANIFEST = "manifest.json"
 FORMAT_VERSION = 1
+
+log = logging.getLogger(__name__)
 
 
 class CheckpointError(RuntimeError):
@@ -123,6 +127,7 @@ def save_checkpoint(
             "state_sha256": _sha256(state_path),
             "state_bytes": state_path.stat().st_size,
             "extras": sorted((extras or {}).keys()),
+            "files": _extra_file_sizes(tmp, (extras or {}).keys()),
             "time": time.time(),
         }
         with open(tmp / MANIFEST, "w") as f:
@@ -141,6 +146,17 @@ def save_checkpoint(
     atomic_write_text(root / LATEST, name + "\n")
     _prune(root, keep=keep, protect=name)
     return final
+
+
+def _extra_file_sizes(ckpt: Path, names) -> dict[str, int]:
+    """``{relative path: bytes}`` of every file the extras wrote (a truncated copy is caught by size)."""
+    sizes = {}
+    for name in names:
+        top = ckpt / name
+        paths = [top] if top.is_file() else sorted(p for p in top.rglob("*") if p.is_file())
+        for p in paths:
+            sizes[str(p.relative_to(ckpt))] = p.stat().st_size
+    return sizes
 
 
 def _complete_checkpoints(root: Path) -> list[Path]:
@@ -180,37 +196,48 @@ def latest_checkpoint(path: str | os.PathLike) -> Path | None:
     return complete[-1] if complete else None
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> tuple[dict, Path]:
-    """Load the newest checkpoint under ``path`` (run dir, checkpoints dir or checkpoint dir).
-
-    Returns:
-        ``(state, checkpoint_dir)``; extras are read by the caller from ``checkpoint_dir / name``.
+def verify_checkpoint(ckpt: str | os.PathLike) -> None:
+    """Check one checkpoint directory against its manifest without unpickling it.
 
     Raises:
-        CheckpointError: no checkpoint, a missing file, a checksum mismatch or an unreadable file.
+        CheckpointError: naming the file and the problem (missing, truncated, checksum mismatch).
     """
-    ckpt = latest_checkpoint(path)
-    if ckpt is None:
-        raise CheckpointError(f"no checkpoint found under {os.fspath(path)!r}")
+    ckpt = Path(ckpt)
     state_path = ckpt / STATE_FILE
     if not state_path.is_file():
         raise CheckpointError(f"checkpoint {os.fspath(ckpt)!r} has no {STATE_FILE}")
     manifest_path = ckpt / MANIFEST
-    if manifest_path.is_file():
-        try:
-            manifest = json.loads(manifest_path.read_text())
-        except ValueError as err:
-            raise CheckpointError(f"corrupt manifest {os.fspath(manifest_path)!r}: {err}") from err
-        digest = _sha256(state_path)
-        if digest != manifest.get("state_sha256"):
-            raise CheckpointError(
-                f"checkpoint {os.fspath(state_path)!r} is corrupt: sha256 {digest[:12]}... does not "
-                f"match the manifest ({str(manifest.get('state_sha256'))[:12]}...); "
-                "delete this checkpoint directory to fall back to an older one"
-            )
-        for extra in manifest.get("extras", []):
-            if not (ckpt / extra).exists():
-                raise CheckpointError(f"checkpoint {os.fspath(ckpt)!r} is missing {extra!r}")
+    if not manifest_path.is_file():
+        return  # hand-made or pre-manifest checkpoint: only unpickling can tell
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except ValueError as err:
+        raise CheckpointError(f"corrupt manifest {os.fspath(manifest_path)!r}: {err}") from err
+    size, want = state_path.stat().st_size, manifest.get("state_bytes")
+    if want is not None and size != want:
+        raise CheckpointError(f"checkpoint file {os.fspath(state_path)!r} is truncated or corrupt: {size} bytes, "
+                              f"the manifest recorded {want}")
+    digest = _sha256(state_path)
+    if digest != manifest.get("state_sha256"):
+        raise CheckpointError(
+            f"checkpoint file {os.fspath(state_path)!r} is corrupt: sha256 {digest[:12]}... does not "
+            f"match the manifest ({str(manifest.get('state_sha256'))[:12]}...)"
+        )
+    for extra in manifest.get("extras", []):
+        if not (ckpt / extra).exists():
+            raise CheckpointError(f"checkpoint {os.fspath(ckpt)!r} is missing {extra!r}")
+    for rel, want in (manifest.get("files") or {}).items():
+        path = ckpt / rel
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint file {os.fspath(path)!r} is missing")
+        if path.stat().st_size != want:
+            raise CheckpointError(f"checkpoint file {os.fspath(path)!r} is truncated or corrupt: "
+                                  f"{path.stat().st_size} bytes, the manifest recorded {want}")
+
+
+def _read_state(ckpt: Path, map_location) -> dict:
+    verify_checkpoint(ckpt)
+    state_path = ckpt / STATE_FILE
     try:
         # Our own file: it holds numpy / python RNG states, so it is not weights-only.
         state = torch.load(state_path, map_location=map_location, weights_only=False)
@@ -218,7 +245,54 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise CheckpointError(f"cannot read checkpoint {os.fspath(state_path)!r}: {err}") from err
     if not isinstance(state, dict):
         raise CheckpointError(f"checkpoint {os.fspath(state_path)!r} does not hold a dict")
-    return state, ckpt
+    return state
+
+
+def _older_checkpoints(ckpt: Path) -> list[Path]:
+    """The complete checkpoints of the same run older than ``ckpt``, newest first."""
+    root = ckpt.parent
+    return [p for p in reversed(_complete_checkpoints(root)) if p.name < ckpt.name]
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu",
+                    fallback: bool = False) -> tuple[dict, Path]:
+    """Load the newest checkpoint under ``path`` (run dir, checkpoints dir or checkpoint dir).
+
+    Args:
+        path: a run directory, its ``checkpoints`` folder or one checkpoint directory.
+        map_location: passed to ``torch.load``.
+        fallback: if the newest checkpoint is corrupt, use the newest older one that is intact
+            (with a warning naming what was skipped). Without it the error names the intact older
+            checkpoint to resume from instead.
+
+    Returns:
+        ``(state, checkpoint_dir)``; extras are read by the caller from ``checkpoint_dir / name``.
+
+    Raises:
+        CheckpointError: no checkpoint, a missing file, a truncated file, a checksum mismatch or an
+            unreadable file (the message names the file).
+    """
+    ckpt = latest_checkpoint(path)
+    if ckpt is None:
+        raise CheckpointError(f"no checkpoint found under {os.fspath(path)!r}")
+    try:
+        return _read_state(ckpt, map_location), ckpt
+    except CheckpointError as err:
+        first_error = err
+    for older in _older_checkpoints(ckpt):
+        try:
+            state = _read_state(older, map_location)
+        except CheckpointError as err:
+            log.warning("older checkpoint is unusable too: %s", err)
+            continue
+        if fallback:
+            log.warning("%s; using the older checkpoint %s instead", first_error, older)
+            return state, older
+        raise CheckpointError(
+            f"{first_error}. The older checkpoint {os.fspath(older)!r} is intact: resume from it with "
+            f"resume={os.fspath(older)} (or add resume_fallback=true), or delete {os.fspath(ckpt)!r}"
+        ) from first_error
+    raise first_error
 
 
 def capture_rng_state() -> dict[str, Any]:

@@ -84,6 +84,13 @@ class LoopConfig:
             twice the throughput when updates and collection cost the same); the policy lags the
             learner by one batch.
         progress: show a tqdm progress bar.
+        worker_timeout_s: with ``async_collection``, the longest the loop waits on the collector
+            worker (a batch or the weight handshake) before declaring it hung and stopping with a
+            checkpoint; a dead worker is noticed within a second either way.
+        worker_startup_timeout_s: the same for the first batch (the worker builds its environment).
+        skip_nonfinite: an update whose loss, gradient norm or Q-values are not finite is skipped
+            (nothing reaches the weights or the optimiser state) and counted in ``train/skipped_updates``;
+            after this many in a row the run stops with a checkpoint (0: never stop).
     """
 
     total_frames: Optional[int] = 200_000
@@ -95,6 +102,9 @@ class LoopConfig:
     updates_per_batch: int = 8
     async_collection: bool = False
     progress: bool = True
+    worker_timeout_s: float = 45.0
+    worker_startup_timeout_s: float = 300.0
+    skip_nonfinite: int = 100
 
 
 @dataclass
@@ -156,7 +166,11 @@ class TrainConfig:
             ``conf/train.yaml`` sets ``env.tau: ${tau}``, singlestep and reactive set ``env.tau: 1``.
         device: torch device of the networks and updates.
         resume: a run directory (or checkpoint) to continue; its saved config is used, with this
-            invocation's leaf overrides (e.g. ``train.max_minutes=120``) applied on top.
+            invocation's leaf overrides (e.g. ``train.max_minutes=120``) applied on top. The original
+            command line may be repeated: group selections equal to the run's own pass, a changed one
+            is refused.
+        resume_fallback: when the newest checkpoint is corrupt or incomplete, resume from the newest
+            older one that is intact (with a warning) instead of stopping with an error.
         run_dir: where checkpoints/logs go; default: Hydra's output directory.
         exp_name: run name on dashboards; default: derived from agent, obs, tau and env.
         env_factory: ``"module:function"`` building the dm_control environment
@@ -167,6 +181,7 @@ class TrainConfig:
     tau: int = 8
     device: str = "cpu"
     resume: Optional[str] = None
+    resume_fallback: bool = False
     run_dir: Optional[str] = None
     exp_name: Optional[str] = None
     env_factory: Optional[str] = None
@@ -279,6 +294,10 @@ def validate_train_config(cfg: DictConfig | TrainConfig) -> None:
         raise ValueError(f"optim.name must be one of {OPTIMIZERS}, got {cfg.optim.name!r}")
     if cfg.train.frames_per_batch <= 0:
         raise ValueError("train.frames_per_batch must be positive")
+    if cfg.train.worker_timeout_s <= 0 or cfg.train.worker_startup_timeout_s <= 0:
+        raise ValueError("train.worker_timeout_s and train.worker_startup_timeout_s must be positive")
+    if cfg.train.skip_nonfinite < 0:
+        raise ValueError("train.skip_nonfinite must be >= 0")
     if cfg.train.total_frames is None and cfg.train.total_episodes is None and cfg.train.max_minutes is None:
         raise ValueError("set at least one budget: train.total_frames, train.total_episodes or train.max_minutes")
     if cfg.logger.backend not in ("wandb", "csv", "tensorboard", "none"):

@@ -242,11 +242,27 @@ class SequenceReplay:
         state = torch.load(path / _STATE_FILE, weights_only=False)
         if state["has_buffer"]:
             self.buffer.loads(path / "buffer")
+            self._restore_last_cursor()
         self._next_episode = int(state["next_episode"])
         self._staged = {int(t): list(parts) for t, parts in state["staged"].items()}
         self._staged_len = {t: sum(p.shape[0] for p in parts) for t, parts in self._staged.items()}
         if flush_staged:
             self.flush()
+
+
+    def _restore_last_cursor(self) -> None:
+        """Give the loaded storage its "last written index" back.
+
+        TorchRL's storage checkpoint restores the data and the writer's cursor (where the next write
+        goes) but not the storage's ``_last_cursor`` (the last written index), which only its
+        save hooks use: saving a loaded buffer before any new write then warns "last_cursor is None.
+        The replay buffer may not be saved properly". Nothing was lost (this buffer has no save hooks);
+        restoring the index from the writer's cursor makes the loaded state equal to the saved one.
+        """
+        storage, writer = self.buffer._storage, self.buffer._writer
+        cursor = getattr(writer, "_cursor", None)
+        if len(storage) and cursor is not None:
+            storage._set_last_cursor((int(cursor) - 1) % int(storage.max_size))
 
 
 def make_replay_buffer(cfg: ReplayConfig | None = None) -> SequenceReplay:

@@ -19,6 +19,7 @@ resumes, validations) and ``summary.json`` (final counters and last validation).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -38,6 +39,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from velcro_rl import checkpoint as ckpt_lib
+from velcro_rl import run_control
 from velcro_rl.config import (
     TrainConfig,
     to_dataclass,
@@ -65,6 +67,7 @@ COUNTERS = (
     "max_traj_id",
     "last_eval_frames",
     "last_ckpt_frames",
+    "skipped_updates",
 )
 
 
@@ -77,8 +80,28 @@ def schema_config(cfg: DictConfig | dict | TrainConfig) -> DictConfig:
     return OmegaConf.merge(base, cfg)
 
 
-def apply_leaf_overrides(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
-    """Apply ``key.path=value`` overrides to a (resumed) config; group selections are rejected."""
+def group_selections(cfg: DictConfig, choices: dict | None = None) -> dict[str, Any]:
+    """The config-group selections of a run: Hydra's ``choices`` where known, else read off ``cfg``.
+
+    ``experiment`` cannot be read off a composed config: it is None unless Hydra recorded it.
+    """
+    derived = {"env": cfg.env.name if isinstance(cfg.env.name, str) else None, "agent": cfg.agent.name,
+               "obs": cfg.env.obs, "tau": cfg.tau, "logger": cfg.logger.backend, "experiment": None}
+    for key, value in (choices or {}).items():
+        if key in derived and key != "tau" and value is not None:
+            derived[key] = value
+    return derived
+
+
+def apply_leaf_overrides(cfg: DictConfig, overrides: Sequence[str], saved_groups: dict | None = None) -> DictConfig:
+    """Apply a resumed run's command line to its saved config.
+
+    Leaf overrides (``train.max_minutes=120``) change the saved value. Group selections (``env=``,
+    ``agent=``, ``obs=``, ``logger=``, ``experiment=``, ``tau=``) may be repeated from the original command
+    line: one equal to the run's own selection (``saved_groups``, default: read off ``cfg``) passes, a
+    different one raises ``ValueError`` naming the group and both values.
+    """
+    known = group_selections(cfg) if saved_groups is None else {**group_selections(cfg), **saved_groups}
     cfg = cfg.copy()
     for item in overrides:
         key, sep, value = item.partition("=")
@@ -86,10 +109,18 @@ def apply_leaf_overrides(cfg: DictConfig, overrides: Sequence[str]) -> DictConfi
         if not sep or key in ("resume", "hydra") or key.startswith("hydra."):
             continue
         if key in GROUPS:
-            raise ValueError(
-                f"cannot change the config group {key!r} when resuming (got {item!r}); "
-                "resume keeps the run's saved config, only leaf values such as train.max_minutes can change"
-            )
+            requested, saved = _parse_value(value), known.get(key)
+            if saved is None and key == "experiment":
+                log.warning("the checkpoint does not record its experiment selection: assuming %s=%s", key, value)
+                continue
+            if str(requested) != str(saved):
+                raise ValueError(
+                    f"cannot change the config group {key!r} when resuming: the run was started with "
+                    f"{key}={saved}, the command line asks for {key}={value}. Resume keeps the run's own "
+                    "selections (repeat them or leave them out); only leaf values such as "
+                    "train.max_minutes can change"
+                )
+            continue
         OmegaConf.update(cfg, key, OmegaConf.create({"v": _parse_value(value)})["v"], merge=False)
     return schema_config(cfg)
 
@@ -118,20 +149,27 @@ class Trainer:
         run_dir: where checkpoints and logs go (default: ``cfg.run_dir`` or the current directory).
         loader: a dm_control loader ``loader(name_or_geometry, seed=None, **kw)``; default from
             ``cfg.env_factory`` (else ``velcro_rl.envs.load``).
-        overrides: when ``cfg.resume`` is set, leaf overrides applied on top of the saved config.
+        overrides: when ``cfg.resume`` is set, the command line applied to the saved config (see
+            :func:`apply_leaf_overrides`).
+        groups: Hydra's config-group choices of this launch (saved with the checkpoints, so that a
+            resume can tell a repeated selection from a changed one).
     """
 
-    def __init__(self, cfg, run_dir: str | os.PathLike | None = None, loader=None, overrides: Sequence[str] = ()):
+    def __init__(self, cfg, run_dir: str | os.PathLike | None = None, loader=None, overrides: Sequence[str] = (),
+                 groups: dict | None = None):
         cfg = schema_config(cfg)
         self.resume_state: dict | None = None
         self.resume_dir: Path | None = None
         if cfg.resume:
-            state, ckpt_dir = ckpt_lib.load_checkpoint(cfg.resume)
+            state, ckpt_dir = ckpt_lib.load_checkpoint(cfg.resume, fallback=bool(cfg.resume_fallback))
             saved = schema_config(OmegaConf.create(state["config"]))
             saved.resume = None
-            cfg = apply_leaf_overrides(saved, overrides)
+            saved_groups = state.get("groups") or group_selections(saved)
+            cfg = apply_leaf_overrides(saved, overrides, saved_groups)
+            groups = saved_groups
             self.resume_state, self.resume_dir = state, ckpt_dir
             run_dir = ckpt_dir.parent.parent
+        self.groups = group_selections(cfg, groups)
         validate_train_config(cfg)
         self.cfg = cfg
         self.run_dir = Path(run_dir or cfg.run_dir or os.getcwd()).resolve()
@@ -145,7 +183,13 @@ class Trainer:
         self.counters["max_traj_id"] = -1
         self.last_eval: dict | None = None
         self.stop_requested = False
-        """Set (e.g. by a SIGTERM handler) to stop after the current iteration, with a checkpoint."""
+        """Set (e.g. by a signal handler) to stop after the current iteration, with a checkpoint."""
+        self.stop_signal: int | None = None
+        """The signal that requested the stop, if any (the app exits with ``128 + signal``)."""
+        self.stop_reason: str | None = None
+        """Set when the run cannot go on (collector failure, diverging updates): checkpoint, exit 1."""
+        self._nonfinite_in_row = 0
+        self.watchdog: run_control.CollectorWatchdog | None = None
         self._built = False
 
     # ------------------------------------------------------------------ building
@@ -228,6 +272,9 @@ class Trainer:
         )
         self.run_id = self.logger.run_id
         self.collector = self._make_collector()
+        workers = [p.pid for p in self._worker_processes()]
+        if workers:
+            self._event("collector", worker_pids=workers)
         (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(c, resolve=True))
         if rs is not None:
             self._event(
@@ -275,6 +322,7 @@ class Trainer:
             "run_id": self.run_id,
             "exp_name": self.exp_name,
             "last_eval": self.last_eval,
+            "groups": dict(self.groups),
         }
 
     def _load_state(self, s: dict) -> None:
@@ -354,11 +402,21 @@ class Trainer:
                 out = self.loss_module(sample)
             loss = out["loss"]
             self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if c.optim.max_grad_norm is not None:
-                gn = torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), float(c.optim.max_grad_norm))
-            else:
-                gn = torch.zeros(())
+            finite = bool(torch.isfinite(loss)) and bool(torch.isfinite(out["q_value"]).all())
+            if finite:
+                loss.backward()
+                gn = _grad_norm(self.loss_module.parameters(), c.optim.max_grad_norm)
+                finite = bool(torch.isfinite(gn))
+            if not finite:
+                # Nothing reaches the weights or the optimiser's state; the target network is not stepped.
+                self.optimizer.zero_grad(set_to_none=True)
+                self.counters["skipped_updates"] += 1
+                self._nonfinite_in_row += 1
+                if self._nonfinite_in_row == 1 or self._nonfinite_in_row % 100 == 0:
+                    log.warning("non-finite loss, gradient or Q-value: update skipped (%d in a row, %d in all)",
+                                self._nonfinite_in_row, self.counters["skipped_updates"])
+                continue
+            self._nonfinite_in_row = 0
             self.optimizer.step()
             self.target_updater.step()
             if hasattr(self.replay, "update_priority") and "td_error" in sample.keys():
@@ -371,7 +429,13 @@ class Trainer:
             stats["td_error"].append(float(out["td_error"]))
             stats["q_value"].append(float(out["q_value"]))
             stats["grad_norm"].append(float(gn))
-        return {f"train/{k}": sum(v) / len(v) for k, v in stats.items() if v}
+        metrics = {f"train/{k}": sum(v) / len(v) for k, v in stats.items() if v}
+        metrics["train/skipped_updates"] = float(self.counters["skipped_updates"])
+        limit = int(c.train.skip_nonfinite)
+        if limit and self._nonfinite_in_row >= limit:
+            self.stop_reason = (f"{self._nonfinite_in_row} updates in a row had a non-finite loss, gradient or "
+                                "Q-value (the weights are intact: see docs on lowering optim.lr)")
+        return metrics
 
     def _budget_left(self) -> bool:
         t, n = self.cfg.train, self.counters
@@ -441,14 +505,14 @@ class Trainer:
         start_seconds = n["train_seconds"]
         t_start = time.monotonic()
         interrupted = False
+        self.watchdog = self._start_watchdog()
         try:
-            if not self._budget_left():
-                pass
-            else:
+            if self._budget_left():
                 it = iter(self.collector)
                 while True:
                     t_iter = time.monotonic()
-                    batch = next(it)
+                    with self._collector_call("waiting for a batch"):
+                        batch = next(it)
                     t_collect = time.monotonic() - t_iter
                     metrics = self._process_batch(batch)
                     n["batches"] += 1
@@ -456,7 +520,8 @@ class Trainer:
                     if len(self.replay) >= max(1, int(t.learning_starts)) and n["frames"] >= int(t.init_random_frames):
                         metrics.update(self._update())
                     # weights and the exploration epsilon (a buffer) to the collector's policy
-                    self.collector.update_policy_weights_()
+                    with self._collector_call("sending the weights"):
+                        self.collector.update_policy_weights_()
                     t_update = time.monotonic() - t_up
                     n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
                     rate = (n["frames"] - start_frames) / max(1e-9, time.monotonic() - t_start)
@@ -470,10 +535,6 @@ class Trainer:
                         }
                     )
                     self.logger.log(metrics, step=n["frames"])
-                    ev = int(c.eval.every_frames)
-                    if ev > 0 and int(c.eval.episodes) > 0 and n["frames"] - n["last_eval_frames"] >= ev:
-                        self.validate()
-                        n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
                     if bar is not None:
                         bar.update(batch.numel())
                         post = {"eps": f"{metrics['train/epsilon']:.3f}", "ep": n["episodes"]}
@@ -482,24 +543,38 @@ class Trainer:
                         if self.last_eval is not None:
                             post["val_eta"] = f"{self.last_eval['eta']:.2f}"
                         bar.set_postfix(post)
+                    if self.stop_requested or self.stop_reason is not None:
+                        interrupted = True
+                        break
+                    ev = int(c.eval.every_frames)
+                    if ev > 0 and int(c.eval.episodes) > 0 and n["frames"] - n["last_eval_frames"] >= ev:
+                        self.validate()
+                        n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
                     if not self._budget_left():
                         break
                     if self.stop_requested:
                         interrupted = True
-                        log.warning("stop requested: writing a final checkpoint")
                         break
                     if self._checkpoint_due():
                         self.save()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # a SIGINT when no handler was installed (not the main thread)
             interrupted = True
-            log.warning("interrupted: writing a final checkpoint")
+        except run_control.CollectorFailure as err:
+            interrupted = True
+            self.stop_reason = f"the collector failed: {err}"
         finally:
             if bar is not None:
                 bar.close()
+            if self.watchdog is not None:
+                self.watchdog.stop()
+        if interrupted:
+            why = self.stop_reason or (f"signal {self.stop_signal}" if self.stop_signal else "interrupted")
+            log.warning("stopping (%s): writing a final checkpoint", why)
         n["train_seconds"] = start_seconds + (time.monotonic() - t_start)
         if not interrupted and c.eval.at_end and int(c.eval.episodes) > 0 and n["last_eval_frames"] != n["frames"]:
             self.validate()
         path = self.save()
+        exit_code = 1 if self.stop_reason is not None else run_control.exit_status(self.stop_signal)
         summary = {
             "run_dir": str(self.run_dir),
             "checkpoint": str(path),
@@ -509,9 +584,49 @@ class Trainer:
             "replay_size": len(self.replay),
             "last_eval": self.last_eval,
             "interrupted": interrupted,
+            "stop_reason": self.stop_reason,
+            "stop_signal": self.stop_signal,
+            "exit_status": exit_code,
         }
         ckpt_lib.atomic_write_text(self.run_dir / "summary.json", json.dumps(summary, indent=1, default=str))
+        if interrupted:
+            log.warning("final checkpoint %s (%d decisions); continue with: python -m velcro_rl.train resume=%s",
+                        path, n["frames"], self.run_dir)
         return summary
+
+    def request_stop(self, signum: int | None = None) -> None:
+        """Stop after the current iteration with a final checkpoint (signal handlers call this)."""
+        self.stop_requested = True
+        if signum is not None and self.stop_signal is None:
+            self.stop_signal = int(signum)
+
+    def describe_kept(self) -> str:
+        """What an immediate exit keeps: the last complete checkpoint."""
+        latest = ckpt_lib.latest_checkpoint(self.run_dir)
+        if latest is None:
+            return "No checkpoint was written yet: this run's progress is lost."
+        try:
+            frames = json.loads((latest / ckpt_lib.MANIFEST).read_text())["step"]
+        except (OSError, ValueError, KeyError):
+            frames = "?"
+        return (f"Kept: the checkpoint {latest} ({frames} decisions); "
+                f"resume with: python -m velcro_rl.train resume={self.run_dir}")
+
+    def _worker_processes(self) -> list:
+        return list(getattr(self.collector, "procs", None) or [])
+
+    def _start_watchdog(self) -> run_control.CollectorWatchdog | None:
+        t = self.cfg.train
+        if not t.async_collection or threading.current_thread() is not threading.main_thread():
+            return None
+        return run_control.CollectorWatchdog(self._worker_processes, timeout_s=float(t.worker_timeout_s),
+                                             first_timeout_s=float(t.worker_startup_timeout_s)).start()
+
+    def _collector_call(self, what: str):
+        """Guard a blocking collector call with the watchdog (a no-op without worker processes)."""
+        if self.watchdog is None:
+            return contextlib.nullcontext()
+        return self.watchdog.waiting(what)
 
     def _checkpoint_due(self) -> bool:
         c, n = self.cfg.checkpoint, self.counters
@@ -524,7 +639,7 @@ class Trainer:
     def close(self) -> None:
         """Release the collector, env and logger."""
         for closer in (
-            lambda: self.collector.shutdown(),
+            lambda: run_control.shutdown_with_timeout(self.collector.shutdown, self._worker_processes()),
             lambda: self.env.close() if self.env is not None and not self.env.is_closed else None,
             lambda: self.logger.close(),
         ):
@@ -543,6 +658,7 @@ def _worker_env(env_cfg, primers, norm_state, factory):
     from velcro_rl.envs.torchrl_env import make_env
 
     torch.set_num_threads(1)
+    run_control.ignore_stop_signals()
     _die_with_parent()
     return make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
 
@@ -563,6 +679,11 @@ def _die_with_parent() -> None:
         pass
 
 
+def _grad_norm(params, max_norm: float | None) -> torch.Tensor:
+    """Total gradient norm, clipped to ``max_norm`` when set (``None``: measured only)."""
+    return torch.nn.utils.clip_grad_norm_(params, float("inf") if max_norm is None else float(max_norm))
+
+
 def make_optimizer(params, cfg) -> torch.optim.Optimizer:
     """RMSProp (default), Adam or SGD from an :class:`~velcro_rl.config.OptimConfig`."""
     params = list(params)
@@ -576,30 +697,20 @@ def make_optimizer(params, cfg) -> torch.optim.Optimizer:
     raise ValueError(f"optim.name must be rmsprop, adam or sgd, got {cfg.name!r}")
 
 
-def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = ()) -> dict:
-    """Run one training job programmatically (no Hydra needed); returns its summary dict."""
+def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = (), groups: dict | None = None) -> dict:
+    """Run one training job programmatically (no Hydra needed); returns its summary dict.
+
+    SIGINT and SIGTERM stop the run after the current iteration with a final checkpoint (a second
+    one exits at once); the summary's ``exit_status`` is then ``128 + signal``, 1 if the run could not
+    go on (``stop_reason``), else 0.
+    """
     torch.set_num_threads(1)
-    trainer = Trainer(cfg, run_dir=run_dir, loader=loader, overrides=overrides)
-    previous = _sigterm_stops(trainer)
+    trainer = Trainer(cfg, run_dir=run_dir, loader=loader, overrides=overrides, groups=groups)
     try:
-        return trainer.run()
+        with run_control.GracefulStop(trainer.request_stop, trainer.describe_kept):
+            return trainer.run()
     finally:
         trainer.close()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-
-
-def _sigterm_stops(trainer: Trainer):
-    """SIGTERM (cluster pre-emption, ``kill``) asks the loop to stop after the current iteration,
-    write a final checkpoint and exit 0 (never interrupting a replay write or a checkpoint)."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum, frame):
-        log.warning("signal %d: stopping after this iteration", signum)
-        trainer.stop_requested = True
-
-    return signal.signal(signal.SIGTERM, handler)
 
 
 def _task_overrides() -> list[str]:
@@ -609,6 +720,15 @@ def _task_overrides() -> list[str]:
         return list(HydraConfig.get().overrides.task)
     except Exception:  # noqa: BLE001
         return []
+
+
+def _hydra_choices() -> dict:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return dict(HydraConfig.get().runtime.choices)
+    except Exception:  # noqa: BLE001
+        return {}
 
 
 def _hydra_output_dir() -> str | None:
@@ -623,11 +743,16 @@ def _hydra_output_dir() -> str | None:
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="train")
 def _hydra_main(cfg: DictConfig) -> float | None:
     run_dir = cfg.run_dir or _hydra_output_dir()
-    summary = train(cfg, run_dir=run_dir, overrides=_task_overrides())
+    summary = train(cfg, run_dir=run_dir, overrides=_task_overrides(), groups=_hydra_choices())
     last = summary.get("last_eval") or {}
     print(json.dumps({"run_dir": summary["run_dir"], "frames": summary["counters"]["frames"],
                       "episodes": summary["counters"]["episodes"], "val_eta": last.get("eta"),
-                      "val_G": last.get("G")}))
+                      "val_G": last.get("G"), "exit_status": summary["exit_status"]}))
+    if summary["stop_reason"]:
+        log.error("training stopped: %s", summary["stop_reason"])
+    if summary["exit_status"]:
+        sys.stdout.flush()
+        raise SystemExit(summary["exit_status"])
     eta = last.get("eta")
     return None if eta is None or (isinstance(eta, float) and math.isnan(eta)) else float(eta)
 
