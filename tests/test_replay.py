@@ -3,6 +3,7 @@ prioritized slices, and a collector -> replay -> loss run on the fake velcro env
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -266,3 +267,57 @@ def test_circular_overwrite_keeps_slices_inside_episodes():
             n = int(valid[b].sum())
             assert valid[b, :n].all() and (tid[b, :n] == tid[b, 0]).all()
             assert torch.equal(t[b, :n], t[b, 0] + torch.arange(n).float())
+
+
+@pytest.mark.parametrize("prioritized", [False, True], ids=["uniform", "prioritized"])
+def test_buffer_restored_mid_run_equals_the_original(tmp_path, prioritized):
+    """Every stored entry, the staging area, the writer's and storage's cursors and the sampler state
+    survive dumps/loads mid-run (after the storage wrapped around), and both buffers go on alike."""
+    import warnings
+
+    cfg = ReplayConfig(capacity=40, slice_len=3, batch_size=8, prioritized=prioritized)
+    rb = make_replay_buffer(cfg)
+    batches = list(FakeCollector([[5, 8, 2, 9, 7, 6, 11], [7, 4, 10, 3, 8, 9]], frames=3).batches())
+    cut = len(batches) - 4
+    for b in batches[:cut]:
+        rb.extend(b)
+    assert rb.num_staged > 0 and len(rb) == cfg.capacity and rb.buffer._writer._cursor < cfg.capacity - 3  # wrapped
+    if prioritized:
+        torch.manual_seed(1)
+        s = rb.sample()
+        s.set("td_error", torch.rand(s.shape[0], s.shape[1], 1))
+        rb.update_priority(s)
+    rb.dumps(tmp_path / "replay")
+
+    rb2 = make_replay_buffer(cfg)
+    rb2.loads(tmp_path / "replay", flush_staged=False)
+    a, b = rb.buffer, rb2.buffer
+    assert len(rb2) == len(rb) and rb2.num_staged == rb.num_staged and rb2.num_episodes == rb.num_episodes
+    assert (a._storage[: len(rb)] == b._storage[: len(rb)]).all()  # every key of every entry
+    assert a._writer._cursor == b._writer._cursor
+    assert int(torch.as_tensor(a._storage._last_cursor).reshape(-1)[-1]) == b._storage._last_cursor
+    assert rb._staged.keys() == rb2._staged.keys()
+    for tid in rb._staged:
+        assert all((x == y).all() for x, y in zip(rb._staged[tid], rb2._staged[tid], strict=True))
+    if prioritized:
+        idx = torch.arange(len(rb))
+        assert torch.equal(torch.as_tensor(a._sampler._sum_tree[idx]), torch.as_tensor(b._sampler._sum_tree[idx]))
+        assert a._sampler._max_priority == b._sampler._max_priority
+    for seed in range(3):  # the sampler draws the same slices (the prioritized one also uses numpy's RNG)
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        sa = rb.sample()
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        sb = rb2.sample()
+        assert torch.equal(sa["index"], sb["index"]) and (sa.exclude("index") == sb.exclude("index")).all()
+
+    for batch in batches[cut:]:  # writing goes on at the same place
+        rb.extend(batch.clone())
+        rb2.extend(batch.clone())
+    assert (a._storage[: len(rb)] == b._storage[: len(rb)]).all() and a._writer._cursor == b._writer._cursor
+    rb3 = make_replay_buffer(cfg)  # (TorchRL 0.14.1 cannot load a prioritized sampler twice into one buffer)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "last_cursor is None" no longer appears
+        rb3.loads(tmp_path / "replay", flush_staged=False)
+        rb3.dumps(tmp_path / "again")

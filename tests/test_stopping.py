@@ -247,3 +247,39 @@ def test_resume_from_a_truncated_checkpoint_through_the_trainer(tmp_path):
         Trainer({"resume": str(tmp_path)})
     b = Trainer({"resume": str(tmp_path), "resume_fallback": True})
     assert b.resume_dir != newest and b.resume_state["counters"]["frames"] < 20
+
+
+@pytest.mark.parametrize("where", ["loss", "gradient"])
+def test_nonfinite_updates_are_skipped_and_never_reach_the_weights(tmp_path, monkeypatch, where):
+    import torch
+
+    from test_resume import _tiny_cfg
+    from velcro_rl.train import Trainer
+
+    cfg = _tiny_cfg(tmp_path, frames=40)
+    cfg["train"]["skip_nonfinite"] = 3
+    t = Trainer(cfg, run_dir=tmp_path)
+    t.build()
+    before = {k: v.clone() for k, v in t.loss_module.state_dict().items()}
+    if where == "loss":
+        original = t.loss_module.forward
+
+        def poisoned(td):
+            out = original(td)
+            out.set("loss", out.get("loss") * float("nan"))
+            return out
+
+        monkeypatch.setattr(t.loss_module, "forward", poisoned)
+    else:
+        param = next(p for p in t.loss_module.parameters() if p.requires_grad)
+        param.register_hook(lambda g: g * float("inf"))
+    try:
+        summary = t.run()
+    finally:
+        t.close()
+    n = summary["counters"]
+    assert n["skipped_updates"] == 3 and n["updates"] == 0
+    assert summary["exit_status"] == 1 and "non-finite" in summary["stop_reason"]
+    for key, value in t.loss_module.state_dict().items():
+        assert torch.equal(value, before[key]), f"{key} changed"
+    assert not t.optimizer.state_dict()["state"], "the optimiser accumulated state from a skipped update"

@@ -415,6 +415,8 @@ class Trainer:
                 if self._nonfinite_in_row == 1 or self._nonfinite_in_row % 100 == 0:
                     log.warning("non-finite loss, gradient or Q-value: update skipped (%d in a row, %d in all)",
                                 self._nonfinite_in_row, self.counters["skipped_updates"])
+                if int(c.train.skip_nonfinite) and self._nonfinite_in_row >= int(c.train.skip_nonfinite):
+                    break
                 continue
             self._nonfinite_in_row = 0
             self.optimizer.step()
