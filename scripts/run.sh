@@ -26,8 +26,9 @@ if [ ! -f "$STAMP" ]; then
   touch "$STAMP"
 fi
 
-# MUJOCO_GL is left to the user: MUJOCO_GL=egl (software EGL via Mesa) segfaults when torch._dynamo
-# (triton) is imported after it in the same process; set it only for rendering jobs.
+# Headless rendering: MUJOCO_GL=egl (Mesa's software EGL) unless the user chose a backend. velcro_rl
+# loads triton's LLVM before Mesa's, so egl and the TorchRL stack share a process (velcro_rl/_gl_order.py).
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export WANDB_MODE="${WANDB_MODE:-offline}"
 job="${1:-train}"
 shift || true

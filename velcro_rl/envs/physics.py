@@ -303,9 +303,10 @@ class VelcroPhysics(engine.Physics):
             x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
             x /= np.linalg.norm(x)
             mat = np.stack([x, np.cross(z, x), z], 1)
-            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_BOX, half, position,
-                                mat.reshape(-1), colours[bool(attached)])
+            # Grow first: dm_control's MjvScene.geoms only spans the ``ngeom`` geoms in use.
             scene.ngeom += 1
+            mujoco.mjv_initGeom(scene.geoms[scene.ngeom - 1], mujoco.mjtGeom.mjGEOM_BOX, half, position,
+                                mat.reshape(-1), colours[bool(attached)])
 
     # ------------------------------------------------------------------ accessors
     def hooks_attached(self) -> np.ndarray:
