@@ -6,6 +6,8 @@ import functools
 
 import pytest
 
+import velcro_rl  # noqa: F401 - first: under MUJOCO_GL=egl it loads triton before dm_control loads Mesa
+
 
 @pytest.fixture
 def fake_velcro_factory():
