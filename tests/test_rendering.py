@@ -72,3 +72,26 @@ def test_rendered_frame_shows_attached_and_peeled_strip():
     assert orange0 < 0.05 * blue0, r  # nothing peeled yet
     assert r["peeled"] > 0.15 and orange1 > orange0 + 100, r  # peeled nodes turn orange
     assert r["depth_shape"] == [120, 160] and 0.0 < r["depth"][0] < r["depth"][1], r
+
+
+@pytest.mark.timeout(200)
+def test_evaluate_records_readable_videos(tmp_path):
+    """``evaluate ... video=1`` writes an MP4 of the first episode: one frame per move plus the reset,
+    the scene beside the force panel; the second episode is not recorded."""
+    env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1")
+    out = subprocess.run(
+        [sys.executable, "-m", "velcro_rl.evaluate", "agent=geom_greedy", "case=1", "episodes=2", "video=1",
+         "+env.task_kwargs.max_actions=12", "progress=false", f"hydra.run.dir={tmp_path}"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=190)
+    assert out.returncode == 0, out.stderr[-3000:]
+    videos = sorted((tmp_path / "videos").glob("*.mp4"))
+    assert [v.name for v in videos] == ["case1_episode000.mp4"]
+    report = json.loads((tmp_path / "eval_geom_greedy_case1.json").read_text())
+    assert report["videos"] == [str(videos[0])]
+    import imageio.v2 as imageio
+
+    frames = [frame for frame in imageio.get_reader(videos[0])]  # (list() trips on its infinite length hint)
+    assert len(frames) == 13 and frames[0].shape == (240, 640, 3)
+    scene, panel = frames[-1][:, :320].astype(int), frames[-1][:, 320:].astype(int)
+    assert ((scene[..., 2] > scene[..., 0] + 60) & (scene[..., 2] > 150)).sum() > 200  # the blue strip
+    assert (panel.mean(-1) > 200).mean() > 0.5  # the white force panel

@@ -215,6 +215,10 @@ class EvaluateConfig:
         seed: seed of the baselines' randomness (open loop's direction) and of the env.
         env_factory: as :attr:`TrainConfig.env_factory`, but ``factory(geometry, seed=...)``.
         progress: show a progress bar.
+        video: record the first N episodes as MP4 files (scene beside the fingertip force; needs
+            ``MUJOCO_GL=egl`` on a headless machine).
+        video_dir: where the videos go; default ``<run_dir>/videos`` for a checkpoint, else
+            ``videos/`` in the app's output directory.
     """
 
     checkpoint: Optional[str] = None
@@ -227,6 +231,8 @@ class EvaluateConfig:
     seed: int = 0
     env_factory: Optional[str] = None
     progress: bool = True
+    video: int = 0
+    video_dir: Optional[str] = None
 
 
 def register_configs() -> None:

@@ -60,6 +60,7 @@ def _qnet_chunk(payload: dict) -> list[dict]:
         first_index=payload["first_index"],
         progress=payload.get("progress", False),
         desc=payload.get("desc", "eval"),
+        videos=payload.get("videos"),
     )
     return [r.to_dict() for r in results]
 
@@ -77,6 +78,7 @@ def _baseline_chunk(payload: dict) -> list[dict]:
         task_kwargs=payload["task_kwargs"],
         first_index=payload["first_index"],
         progress=payload.get("progress", False),
+        videos=payload.get("videos"),
     )
     return [r.to_dict() for r in results]
 
@@ -109,10 +111,12 @@ def evaluate_checkpoint(
     seed: int = 0,
     env_factory: str | None = None,
     progress: bool = False,
+    videos: dict | None = None,
 ) -> tuple[list[EpisodeResult], dict]:
     """Greedy episodes of a trained checkpoint on ``geometries``.
 
-    Returns ``(results, info)`` where ``info`` describes the checkpoint (path, agent, env, counters).
+    ``videos``: ``{episode index: (mp4 path, title)}`` to record. Returns ``(results, info)`` where
+    ``info`` describes the checkpoint (path, agent, env, counters).
     """
     from velcro_rl.checkpoint import load_checkpoint
 
@@ -128,6 +132,7 @@ def evaluate_checkpoint(
         "env_factory": env_factory if env_factory is not None else cfg.get("env_factory"),
         "seed": int(seed),
         "desc": cfg["agent"]["name"],
+        "videos": dict(videos or {}),
     }
     results = _run_chunks(_qnet_chunk, base, geometries, workers, progress)
     info = {
@@ -150,11 +155,15 @@ def evaluate_baseline(
     env_factory: str | None = None,
     task_kwargs: dict | None = None,
     progress: bool = False,
+    videos: dict | None = None,
 ) -> list[EpisodeResult]:
-    """Episodes of a scripted baseline (``geom_greedy`` / ``open_loop``) on the raw dm_control env."""
+    """Episodes of a scripted baseline (``geom_greedy`` / ``open_loop``) on the raw dm_control env.
+
+    ``videos``: ``{episode index: (mp4 path, title)}`` to record."""
     if agent not in BASELINE_AGENTS:
         raise ValueError(f"agent must be one of {BASELINE_AGENTS}, got {agent!r}")
-    base = {"agent": agent, "env_factory": env_factory, "seed": int(seed), "task_kwargs": dict(task_kwargs or {})}
+    base = {"agent": agent, "env_factory": env_factory, "seed": int(seed), "task_kwargs": dict(task_kwargs or {}),
+            "videos": dict(videos or {})}
     return _run_chunks(_baseline_chunk, base, geometries, workers, progress)
 
 
@@ -172,6 +181,13 @@ def test_geometries(case: int, episodes: int | None = None) -> list:
 test_geometries.__test__ = False  # not a pytest test
 
 
+def _video_targets(cfg, count: int, default_dir: Path, label: str) -> dict:
+    """``{episode index: (path, title)}`` for the first ``cfg.video`` episodes."""
+    folder = Path(cfg.video_dir) if cfg.video_dir else default_dir
+    return {i: (folder / f"case{int(cfg.case)}_episode{i:03d}.mp4", f"{label}  case {int(cfg.case)}  episode {i}")
+            for i in range(min(int(cfg.video), count))}
+
+
 def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict:
     """Run the evaluation described by an :class:`EvaluateConfig`; write and return the report."""
     torch.set_num_threads(1)
@@ -182,19 +198,28 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
         )
     if cfg.episodes is not None and int(cfg.episodes) < 1:
         raise ValueError("episodes must be >= 1 (or null for the whole set)")
+    if int(cfg.video) < 0:
+        raise ValueError("video must be >= 0 (the number of episodes to record)")
     geometries = test_geometries(cfg.case, cfg.episodes)
     t0 = time.monotonic()
     if cfg.checkpoint:
+        from velcro_rl.checkpoint import latest_checkpoint
+
+        ckpt = latest_checkpoint(cfg.checkpoint)
+        run_dir = ckpt.parent.parent if ckpt is not None else Path(cfg.checkpoint)
+        videos = _video_targets(cfg, len(geometries), run_dir / "videos", Path(cfg.checkpoint).name)
         results, info = evaluate_checkpoint(
             cfg.checkpoint, geometries, workers=cfg.workers, seed=cfg.seed,
-            env_factory=cfg.env_factory, progress=cfg.progress,
+            env_factory=cfg.env_factory, progress=cfg.progress, videos=videos,
         )
         default_out = Path(info["checkpoint"]).parent.parent / "eval" / f"case{cfg.case}.json"
     else:
         name = cfg.agent.name
+        videos = _video_targets(cfg, len(geometries), Path(output_dir or os.getcwd()) / "videos", name)
         results = evaluate_baseline(
             name, geometries, workers=cfg.workers, seed=cfg.seed, env_factory=cfg.env_factory,
             task_kwargs=OmegaConf.to_container(cfg.env.task_kwargs, resolve=True), progress=cfg.progress,
+            videos=videos,
         )
         info = {"agent": name}
         default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_case{cfg.case}.json"
@@ -208,6 +233,7 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
         "workers": int(cfg.workers),
         "seconds": seconds,
         "summary": summary,
+        "videos": [str(path) for path, _ in videos.values()],
         "episodes": [r.to_dict() for r in results],
     }
     out = Path(cfg.output) if cfg.output else default_out

@@ -68,6 +68,7 @@ def run_qnet_episodes(
     first_index: int = 0,
     progress: bool = False,
     desc: str = "eval",
+    videos: dict | None = None,
 ) -> list[EpisodeResult]:
     """Greedy episodes of ``qnet`` on ``geometries`` (episode ``j``: seed ``seed + first_index + j``).
 
@@ -80,6 +81,7 @@ def run_qnet_episodes(
         loader: ``loader(name_or_geometry, seed=None, **task_kwargs)``.
         seed: seed of the set's first episode.
         first_index: index of ``geometries[0]`` in the full set (for chunks run by workers).
+        videos: ``{episode index: (mp4 path, title)}`` of episodes to record (:mod:`velcro_rl.video`).
     """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -90,12 +92,17 @@ def run_qnet_episodes(
         return []
     cfg = dataclasses.replace(env_cfg, seed=int(seed) + int(first_index), num_workers=1)
     primer = qnet.make_primer()
+    load_one = geometry_loader(loader, cfg.task_kwargs)
+    if videos:
+        from velcro_rl.video import recording_loader
+
+        load_one = recording_loader(load_one, _videos_by_seed(videos, cfg.seed, first_index, len(geometries)))
     env = make_eval_env(
         cfg,
         list(geometries),
         norm_state=norm_state,
         policy_primers=[primer] if primer is not None else [],
-        geometry_loader=geometry_loader(loader, cfg.task_kwargs),
+        geometry_loader=load_one,
     )
     was_training = qnet.training
     qnet.eval()
@@ -143,9 +150,18 @@ def run_baseline_episodes(
     task_kwargs: dict | None = None,
     first_index: int = 0,
     progress: bool = False,
+    videos: dict | None = None,
 ) -> list[EpisodeResult]:
-    """Episodes of a scripted baseline on the raw dm_control env (episode ``j``: seed ``seed + j``)."""
+    """Episodes of a scripted baseline on the raw dm_control env (episode ``j``: seed ``seed + j``).
+
+    ``videos``: ``{episode index: (mp4 path, title)}`` of episodes to record (:mod:`velcro_rl.video`).
+    """
     kwargs = dict(task_kwargs or {})
+    if videos:
+        from velcro_rl.video import recording_loader
+
+        loader = recording_loader(loader, _videos_by_seed(videos, int(seed) + int(first_index), first_index,
+                                                          len(geometries)))
     if name == "geom_greedy":
         kwargs.setdefault("privileged", True)
     results = []
@@ -188,6 +204,13 @@ def run_baseline_episodes(
     if bar is not None:
         bar.close()
     return results
+
+
+def _videos_by_seed(videos: dict, first_seed: int, first_index: int, count: int) -> dict:
+    """``{episode index: target}`` of a chunk -> ``{env seed: target}`` (episode ``i`` has seed
+    ``first_seed + i - first_index``)."""
+    return {first_seed + int(i) - first_index: target for i, target in videos.items()
+            if first_index <= int(i) < first_index + count}
 
 
 def chunks(n: int, workers: int) -> list[tuple[int, int]]:

@@ -171,7 +171,9 @@ def build_model(geometry: Geometry = Geometry(), params: ModelParams = ModelPara
                    rgb2=(0.3, 0.33, 0.37), width=256, height=256)
     root.asset.add("material", name="table", texture="grid", texrepeat=(8, 8))
     root.worldbody.add("light", pos=(0, 0, 3), dir=(0, 0, -1), directional=True)
-    root.worldbody.add("camera", name="overview", pos=(0.35, -1.4, 1.0), xyaxes=(1, 0, 0, 0, 0.6, 0.8))
+    # The strip starts at the origin (+-0.2 m) and runs 0.7 m in any yaw: "overview" looks at the origin
+    # from 2 m (45-degree field of view: about +-0.85 m across), so every test geometry is in frame.
+    root.worldbody.add("camera", name="overview", pos=(0.0, -1.3, 1.5), xyaxes=(1, 0, 0, 0, 0.756, 0.655))
 
     # Surfaces: both exist; VelcroPhysics.set_geometry poses one and switches the other off.
     for name, geom_type in (("table_box", "box"), ("table_cylinder", "cylinder")):

@@ -100,6 +100,22 @@ class VelcroPeel(base.Task):
         self._actions = 0
         self._reward = 0.0
         self._tactile = np.zeros((params.num_samples, spec.TACTILE_CHANNELS))
+        self._observers: list = []
+
+    # -------------------------------------------------------------------------------- observers
+    def add_observer(self, observer) -> None:
+        """Call ``observer(physics, task)`` after each reset and after each primitive move (e.g. a
+        :class:`velcro_rl.video.EpisodeVideo`). Observers must not change the physics."""
+        self._observers.append(observer)
+
+    @property
+    def tactile(self) -> np.ndarray:
+        """The last move's tactile samples ``[num_samples, 12]`` (a copy)."""
+        return self._tactile.copy()
+
+    def _notify(self, physics) -> None:
+        for observer in self._observers:
+            observer(physics, self)
 
     # -------------------------------------------------------------------------------- episode
     def initialize_episode(self, physics: VelcroPhysics) -> None:
@@ -112,6 +128,7 @@ class VelcroPeel(base.Task):
         self._tactile = np.zeros((self.params.num_samples, spec.TACTILE_CHANNELS))
         if not physics.holding():
             raise RuntimeError(f"the gripper failed to grasp the tab for {self.geometry}")
+        self._notify(physics)
 
     def before_step(self, action, physics: VelcroPhysics) -> None:
         value = np.asarray(action).reshape(-1)
@@ -135,6 +152,7 @@ class VelcroPeel(base.Task):
             self.outcome = spec.Outcome.LOST_HOLD
         elif self._actions >= self.params.max_actions:
             self.outcome = spec.Outcome.TIME_LIMIT
+        self._notify(physics)
 
     # -------------------------------------------------------------------------------- specs
     def action_spec(self, physics):
