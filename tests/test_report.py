@@ -1,0 +1,70 @@
+"""The report app on real evaluation JSON (the committed results/touch files) and a tiny training run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from velcro_rl import report as rep
+
+ROOT = Path(__file__).resolve().parents[1]
+TOUCH = ROOT / "results" / "touch"
+
+
+def test_report_tables_from_real_evaluations(tmp_path):
+    out = rep.build_report([TOUCH], tmp_path / "report")
+    table1 = (tmp_path / "report" / "table1.md").read_text()
+    rows = {line.split("|")[1].strip(): line for line in table1.splitlines() if line.startswith("| Multi")}
+    # the latest checkpoint of each run counts once (results/touch holds the 45- and 95-minute evaluations)
+    want = {}
+    for obs in ("full", "no_force"):
+        data = json.loads((TOUCH / f"multistep_{obs}_case2_95min.json").read_text())
+        want[obs] = data["summary"]
+    assert f"| {100 * want['full']['eta']:.0f} % (92 %) |" in rows["Multi-step DRQN"]
+    assert f"| {100 * want['no_force']['eta']:.0f} % (70 %) |" in rows["Multi-step DRQN w/o force"]
+    assert f"{want['full']['G']:.1f} (206)" in rows["Multi-step DRQN"]
+    table2 = (tmp_path / "report" / "table2.md").read_text()
+    assert f"| 8 | - (98 %) | {100 * want['full']['eta']:.0f} % (92 %) | - (85 %) |" in table2
+    assert r"\begin{tabular}" in (tmp_path / "report" / "table1.tex").read_text()
+    assert (tmp_path / "report" / "fig5.png").stat().st_size > 5000
+    index = (tmp_path / "report" / "index.md").read_text()
+    assert "## Table I" in index and "fig5.png" in index
+    assert out["evaluations"] >= 4
+
+
+def test_report_training_curves_from_a_run(tmp_path):
+    from test_resume import _tiny_cfg
+    from velcro_rl.train import Trainer
+
+    cfg = _tiny_cfg(tmp_path, frames=60)
+    cfg["logger"] = {"backend": "csv"}
+    t = Trainer(cfg, run_dir=tmp_path / "run")
+    t.run()
+    t.close()
+    curves = rep.read_run_curves(tmp_path / "run")
+    assert curves is not None and curves["episodes"].size >= 3 and curves["group"].startswith("multistep-full")
+    out = rep.build_report([tmp_path / "run"], tmp_path / "report")
+    assert "training_curves.png" in out["written"] and (tmp_path / "report" / "training_curves.png").is_file()
+
+
+def test_report_cli_errors_clearly(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "velcro_rl.report", str(tmp_path / "missing")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "no such file or folder" in proc.stderr
+    (tmp_path / "empty").mkdir()
+    proc = subprocess.run([sys.executable, "-m", "velcro_rl.report", str(tmp_path / "empty")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "no evaluation JSON or training run" in proc.stderr
+
+
+@pytest.mark.parametrize("agent,obs,tau,key", [("geom_greedy", None, None, "geom_greedy"),
+                                               ("multistep", "no_force", 8, "multistep/no_force")])
+def test_evaluation_key(agent, obs, tau, key):
+    r = {"agent": agent, "case": 1, "summary": {"eta": 1.0}}
+    if obs:
+        r.update(obs=obs, tau=tau)
+    assert rep.evaluation_key(r) == (key, tau)
