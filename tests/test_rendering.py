@@ -95,3 +95,23 @@ def test_evaluate_records_readable_videos(tmp_path):
     scene, panel = frames[-1][:, :320].astype(int), frames[-1][:, 320:].astype(int)
     assert ((scene[..., 2] > scene[..., 0] + 60) & (scene[..., 2] > 150)).sum() > 200  # the blue strip
     assert (panel.mean(-1) > 200).mean() > 0.5  # the white force panel
+
+
+@pytest.mark.timeout(240)
+def test_training_validation_logs_a_video_to_wandb(tmp_path):
+    """eval.video=true on the real simulator: the validation episode is an MP4 in the run folder and a
+    wandb.Video in the offline W&B run."""
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1", WANDB_MODE="offline")
+    out = subprocess.run(
+        [sys.executable, "-m", "velcro_rl.train", "experiment=smoke", "logger=wandb", "train.total_frames=20",
+         "eval.episodes=1", "eval.video=true", "+env.task_kwargs.max_actions=6", "checkpoint.every_frames=0",
+         "train.progress=false", f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=230)
+    assert out.returncode == 0, out.stderr[-3000:]
+    videos = sorted((run_dir / "videos").glob("validation_*.mp4"))
+    assert videos, "no validation video written"
+    media = list((run_dir / "wandb").rglob("media/videos/eval/video_*.mp4"))
+    assert media, f"no video in the W&B run: {sorted(p.name for p in (run_dir / 'wandb').rglob('*'))[:40]}"
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "eval" and e.get("video") == str(videos[-1]) for e in events)

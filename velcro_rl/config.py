@@ -119,12 +119,15 @@ class ValidationConfig:
         episodes: size of the validation set.
         seed: first seed of the validation set.
         at_end: evaluate once more when training stops.
+        video: record the first validation episode of each validation as an MP4 in
+            ``<run_dir>/videos`` and log it to W&B (``eval/video``); needs ``MUJOCO_GL=egl`` headless.
     """
 
     every_frames: int = 5_000
     episodes: int = 10
     seed: int = 900_000
     at_end: bool = True
+    video: bool = False
 
 
 @dataclass

@@ -173,6 +173,21 @@ class MetricLogger:
                 continue
             self.logger.log_scalar(name, float(value), step=int(step))
 
+    def log_video_file(self, name: str, path: str | os.PathLike, step: int, fps: int = 8) -> bool:
+        """Log an MP4 file (W&B: a ``wandb.Video`` at ``step``). Returns False for backends that do
+        not show videos (the file stays where it is)."""
+        if self.logger is None or self.backend != "wandb":
+            return False
+        import wandb
+
+        payload = {name: wandb.Video(str(path), fps=fps, format="mp4")}
+        log_payload = getattr(self.logger, "_log_payload", None)  # TorchRL's own step handling, as for scalars
+        if log_payload is not None:
+            log_payload(payload, step=int(step), commit=True, override_global_step=False)
+        else:
+            self.logger.experiment.log(payload, step=int(step))
+        return True
+
     def close(self) -> None:
         """Flush and close the backend (``wandb.finish`` for W&B)."""
         if self.logger is None:

@@ -380,7 +380,20 @@ class Trainer:
         v = self.cfg.eval
         t0 = time.monotonic()
         geometries = [self.env_cfg.name] * int(v.episodes)
-        results = run_qnet_episodes(self.qnet, self.env_cfg, geometries, self.norm_state, self.loader, seed=v.seed)
+        video = None
+        if v.video and not getattr(self, "_video_failed", False):
+            video = self.run_dir / "videos" / f"validation_{self.counters['frames']:012d}.mp4"
+            title = f"{self.exp_name}  {self.counters['frames']} decisions"
+        try:
+            results = run_qnet_episodes(self.qnet, self.env_cfg, geometries, self.norm_state, self.loader,
+                                        seed=v.seed, videos={0: (video, title)} if video else None)
+        except RuntimeError as err:
+            if video is None or "cannot render" not in str(err):
+                raise
+            log.warning("validation videos switched off: %s", err)
+            self._video_failed, video = True, None
+            results = run_qnet_episodes(self.qnet, self.env_cfg, geometries, self.norm_state, self.loader,
+                                        seed=v.seed)
         summary = summarize(results)
         summary["seconds"] = time.monotonic() - t0
         self.counters["last_eval_frames"] = self.counters["frames"]
@@ -388,7 +401,10 @@ class Trainer:
         metrics = flat_metrics({k: v_ for k, v_ in summary.items() if k != "seconds"}, prefix="eval/")
         metrics["time/eval_seconds"] = summary["seconds"]
         self.logger.log(metrics, step=self.counters["frames"])
-        self._event("eval", frames=self.counters["frames"], **{k: summary[k] for k in ("eta", "G", "t_f", "episodes")})
+        if video is not None and video.is_file():
+            self.logger.log_video_file("eval/video", video, step=self.counters["frames"])
+        self._event("eval", frames=self.counters["frames"], **{k: summary[k] for k in ("eta", "G", "t_f", "episodes")},
+                    **({"video": str(video)} if video is not None else {}))
         return summary
 
     def _update(self) -> dict[str, float]:
