@@ -89,8 +89,24 @@ def test_test_sets_are_fixed_and_sized():
     assert any(abs(g.euler[0]) > 0.5 for g in case2)
     cylinders = sum(g.kind == "cylinder" for g in case3) / len(case3)
     assert 0.4 < cylinders < 0.6
-    # Documented values: the first geometry of each set, identical on every machine.
-    assert case1[0].offset[0] == pytest.approx(test_set(1)[0].offset[0], abs=0)
+    # Pinned values: the first geometry of each set and a digest of every set, as measured on
+    # 2026-12-15 (numpy's default_rng). A changed sampler, seed or library fails here.
+    assert case1[0].offset[:2] == pytest.approx((-0.12309294776538193, 0.18874172807897024), abs=1e-12)
+    assert case1[0].euler[2] == pytest.approx(-2.8742899148624224, abs=1e-12)
+    assert case2[0].euler == pytest.approx((0.3770577671499768, 0.4336208698992701, -0.9312873792838916), abs=1e-12)
+    assert case3[0].offset[:2] == pytest.approx((-0.15617978469326102, -0.0982070203145054), abs=1e-12)
+    digests = {c: _test_set_digest(s) for c, s in ((1, case1), (2, case2), (3, case3))}
+    assert digests == {1: "07f5d799685a8fa1", 2: "7c57bea4642f4282", 3: "60a20634d6008963"}
+
+
+def _test_set_digest(geometries) -> str:
+    """sha256 (16 hex digits) of every geometry's kind, offset, euler and radius rounded to 1e-9."""
+    import hashlib
+    import json
+
+    rows = [[g.kind, [round(x, 9) for x in g.offset], [round(x, 9) for x in g.euler], round(g.radius, 9)]
+            for g in geometries]
+    return hashlib.sha256(json.dumps(rows).encode()).hexdigest()[:16]
 
 
 def test_invalid_action_raises():
