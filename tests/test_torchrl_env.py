@@ -28,7 +28,7 @@ from velcro_rl.envs.torchrl_env import (
     normalizer_state,
     policy_observation_keys,
 )
-from velcro_rl.envs.transforms import MacroActionTransform, MaskedObservationNorm
+from velcro_rl.envs.transforms import DEFAULT_FORCE_THRESHOLD, MacroActionTransform, MaskedObservationNorm
 
 torch.set_num_threads(1)
 
@@ -436,3 +436,35 @@ def test_real_env_specs_and_macro_steps():
     n = env.observation_spec[S.TACTILE].shape[0] // cfg.tau
     assert ((k >= 1) & (k <= cfg.tau)).all()
     assert torch.equal(td["next", "tactile_mask"].sum(-1), k * n)
+
+
+def _flat_strip_env(seed=None, **task_kwargs):
+    """The real simulator on one untilted, unrotated flat strip (its +x runs toward the attached part)."""
+    from velcro_rl.envs import Geometry, load
+
+    return load(Geometry("flat"), seed=seed, **task_kwargs)
+
+
+@pytest.mark.parametrize("action,slack", [(0, True), (1, False)], ids=["toward_attached_slack", "away_resisted"])
+def test_real_macro_steps_repeat_in_the_void_and_stop_on_resistance(action, slack):
+    """Default force threshold, real simulator, a third of the strip pre-peeled (the flap lying on the
+    surface): moves toward the attached part only take up slack, so the multi-step agent repeats the
+    primitive up to tau; moves away from it pull the flap taut at once and stop after one primitive."""
+    cfg = EnvConfig(name="flat", seed=0, tau=8, normalize=False)
+    env = make_env(cfg, dm_env_factory=_flat_strip_env)
+    td = env.reset()
+    physics = env.base_env._env.physics
+    rows = physics.params.rows
+    physics.strip.attached[: 12 * rows] = False  # 12 of 36 columns peeled, lying where they were
+    td.set("action", onehot(action))
+    nxt = env.step(td)["next"]
+    k = int(nxt["macro_steps"])
+    forces = nxt[S.TACTILE][: k * 15]
+    peak = float((forces[:, 0:3] + forces[:, 6:9]).norm(dim=-1).max())
+    if slack:
+        assert k == cfg.tau, (k, peak)
+        assert peak < DEFAULT_FORCE_THRESHOLD
+    else:
+        assert k == 1, (k, peak)
+        assert peak >= DEFAULT_FORCE_THRESHOLD
+    env.close()
