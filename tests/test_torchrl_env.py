@@ -417,13 +417,6 @@ def test_eval_env_plays_geometries_in_order(fake_velcro_factory):
 # --------------------------------------------------------------------------------- real simulator
 
 
-def _real_load():
-    import velcro_rl.envs as envs
-
-    return getattr(envs, "load", None)
-
-
-@pytest.mark.skipif(_real_load() is None, reason="velcro_rl.envs.load not available yet")
 def test_real_env_specs_and_macro_steps():
     """The real simulator through the full pipeline: specs conform, macro-steps stay within tau."""
     cfg = EnvConfig(name="case1", seed=0, tau=2, normalize=False)

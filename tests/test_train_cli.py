@@ -153,9 +153,7 @@ def test_evaluate_cli_checkpoint(smoke_run, tmp_path):
 
 
 def test_evaluate_cli_baseline(tmp_path):
-    baselines = pytest.importorskip("velcro_rl.baselines")
-    if not hasattr(baselines, "OpenLoop"):
-        pytest.skip("velcro_rl.baselines.OpenLoop not available yet")
+    from velcro_rl.baselines import OpenLoop  # noqa: F401 - an import error fails, never skips
     out = tmp_path / "open_loop.json"
     _run(["-m", "velcro_rl.evaluate", "agent=open_loop", "case=1", "episodes=3", f"env_factory={FAKE}",
           "+env.task_kwargs.time_limit=30", f"output={out}", "progress=false", f"hydra.run.dir={tmp_path}"])
@@ -171,15 +169,6 @@ def test_train_cli_rejects_bad_key(tmp_path):
     assert proc.returncode != 0 and "optim.lrr" in proc.stderr
 
 
-def _has_simulator() -> bool:
-    try:
-        from velcro_rl.envs import load  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _has_simulator(), reason="velcro_rl.envs.load not available")
 @pytest.mark.timeout(180)
 def test_smoke_cli_real_simulator(tmp_path):
     """experiment=smoke on the real simulator (tiny overrides), then its checkpoint on test case 1."""
