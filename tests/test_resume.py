@@ -120,7 +120,10 @@ def test_sigkill_then_resume_continues_exactly(tmp_path):
     updates = [v for _, v in scalars["train/updates"]]
     assert updates == sorted(updates), "update counter went backwards across the resume"
     eval_steps = [s for s, _ in scalars["eval/eta"]]
-    assert all(s <= f_ckpt or s > f_ckpt for s in eval_steps) and eval_steps[-1] == total
+    # periodic evaluations every 60 decisions across the kill and the resume (the killed run's
+    # evaluations after its checkpoint were cut, the resumed one kept the schedule), then one at the end
+    assert all(b - a >= 60 for a, b in zip(eval_steps[:-2], eval_steps[1:-1])), eval_steps
+    assert eval_steps[-1] == total
 
 
 def _tiny_cfg(tmp_path, frames=40):

@@ -179,7 +179,9 @@ def test_smoke_cli_real_simulator(tmp_path):
     assert elapsed < 120, f"real-simulator smoke run took {elapsed:.1f}s"  # ~30-50 s here
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["counters"]["frames"] == 40 and summary["last_eval"]["episodes"] == 1
-    assert summary["counters"]["primitive_steps"] >= 40
+    assert 40 <= summary["counters"]["primitive_steps"] <= 40 * 8  # 1..tau primitives per decision
+    logged = read_csv_scalars(run_dir / "logs")["train/primitive_steps"]
+    assert logged[-1] == (40, float(summary["counters"]["primitive_steps"]))
     out = tmp_path / "case1.json"
     _run(["-m", "velcro_rl.evaluate", f"checkpoint={run_dir}", "case=1", "episodes=1", "progress=false",
           f"output={out}", f"hydra.run.dir={tmp_path}"], timeout=170)
