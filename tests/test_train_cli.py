@@ -76,10 +76,22 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
         scalars = read_csv_scalars(tmp_path / "logs")
         assert scalars["train/loss"] and scalars["train/loss"][-1][0] == 20
         assert "eval/eta" in scalars and "time/decisions_per_second" in scalars
-    elif logger == "tensorboard":
-        assert list((tmp_path / "logs").rglob("events.out.tfevents*"))
-    elif logger == "wandb":
-        assert list((tmp_path / "wandb").glob("offline-run-*"))
+    elif logger == "tensorboard":  # read the event file back
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        events = list((tmp_path / "logs").rglob("events.out.tfevents*"))
+        assert events
+        acc = EventAccumulator(str(events[0].parent))
+        acc.Reload()
+        assert [e.step for e in acc.Scalars("train/loss")][-1] == 20
+        assert "eval/eta" in acc.Tags()["scalars"]
+    elif logger == "wandb":  # read the offline run back, without syncing it
+        from velcro_rl.logging_utils import read_wandb_offline
+
+        run = read_wandb_offline(tmp_path)
+        losses = [row for row in run["history"] if "train/loss" in row]
+        assert losses and losses[-1].get("train/step") == 20, losses[-1:]
+        assert "eval/eta" in run["summary"] and run["summary"]["train/loss"] == losses[-1]["train/loss"]
 
 
 def test_async_collection_iteration(tmp_path):

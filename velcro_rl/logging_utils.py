@@ -9,7 +9,9 @@ later with ``wandb sync <run_dir>/wandb/offline-run-*``).
 
 from __future__ import annotations
 
+import json
 import os
+import struct
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
@@ -82,6 +84,63 @@ def read_csv_scalars(csv_dir: str | os.PathLike) -> dict[str, list[tuple[int, fl
                 continue  # malformed (torn) line
         out[rel.as_posix()] = rows
     return out
+
+
+_WANDB_BLOCK = 32768  # the .wandb file is a LevelDB-style log: 32 KiB blocks of (crc, length, type) records
+
+
+def _wandb_records(path: Path):
+    data = Path(path).read_bytes()
+    if data[:4] != b":W&B":
+        raise ValueError(f"{path} is not a W&B run file")
+    pos, pending = 7, b""
+    while pos + 7 <= len(data):
+        left = _WANDB_BLOCK - pos % _WANDB_BLOCK
+        if left < 7:  # block trailer
+            pos += left
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        if kind == 0 and length == 0:  # zero padding up to the next block
+            pos += left
+            continue
+        chunk = data[pos + 7:pos + 7 + length]
+        pos += 7 + length
+        if kind == 1:  # full record
+            yield chunk
+        elif kind == 2:  # first fragment
+            pending = chunk
+        elif kind == 3:  # middle
+            pending += chunk
+        elif kind == 4:  # last
+            yield pending + chunk
+            pending = b""
+
+
+def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
+    """Read back what an offline W&B run logged, without syncing it.
+
+    ``run_dir`` is a training run folder (its ``wandb/offline-run-*``, newest first) or one
+    ``offline-run-*`` folder. Returns ``{"history": [row, ...], "summary": {key: value}}`` where each
+    history row is a dict of the values logged in one ``wandb.log`` call (with TorchRL's
+    ``<group>/step`` keys) and the summary holds the last value of every key.
+    """
+    from wandb.proto import wandb_internal_pb2
+
+    root = Path(run_dir)
+    files = sorted(root.glob("run-*.wandb")) or sorted(root.glob("wandb/offline-run-*/run-*.wandb"))
+    if not files:
+        raise FileNotFoundError(f"no offline W&B run under {root}")
+    history, summary = [], {}
+    for raw in _wandb_records(files[-1]):
+        record = wandb_internal_pb2.Record()
+        record.ParseFromString(raw)
+        kind = record.WhichOneof("record_type")
+        if kind == "history":
+            history.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in record.history.item})
+        elif kind == "summary":
+            for item in record.summary.update:
+                summary[item.key or "/".join(item.nested_key)] = json.loads(item.value_json)
+    return {"history": history, "summary": summary}
 
 
 class MetricLogger:
