@@ -122,12 +122,45 @@ def rollout_rates(env, decisions: int) -> tuple[float, float, float]:
 
 
 def update_steps_per_s(args) -> float | None:
-    """Hook for the training side: gradient updates per second (sequence DQN on replayed slices).
+    """Gradient updates per second of the default training config (sequence double DQN on ``[B, T]``
+    replayed slices, the default Q-network, ``tau=args.tau``), timed on real collected data.
 
-    Returns ``None`` until implemented; when it returns a number it appears in the table and the JSON line
-    as ``update_steps_per_s``.
+    Collects random-policy decisions into the replay until it can sample, then times
+    ``args.updates`` optimiser steps (loss, backward, clip, step, target update). ``None`` with
+    ``--updates 0``.
     """
-    return None
+    if args.updates <= 0:
+        return None
+    import tempfile
+
+    from velcro_rl.train import Trainer
+
+    cfg = {"env": {"name": args.name, "tau": args.tau, "norm_steps": 50}, "tau": args.tau,
+           "train": {"async_collection": False, "progress": False, "frames_per_batch": 50,
+                     "updates_per_batch": 1, "init_random_frames": 10**9},
+           "eval": {"episodes": 0}, "logger": {"backend": "none"}}
+    if args.fake:
+        cfg["env_factory"] = "collection:_fake_loader"
+    with tempfile.TemporaryDirectory() as run_dir:
+        trainer = Trainer(cfg, run_dir=run_dir)
+        trainer.build()
+        try:
+            batches = iter(trainer.collector)
+            need = trainer.replay_cfg.batch_size * trainer.replay_cfg.slice_len
+            while len(trainer.replay) < need:
+                trainer._process_batch(next(batches))
+            trainer._update()  # warm-up
+            t0 = time.perf_counter()
+            for _ in range(args.updates):
+                trainer._update()
+            return args.updates / (time.perf_counter() - t0)
+        finally:
+            trainer.close()
+
+
+def _fake_loader(name_or_geometry=None, seed=None, **kwargs):
+    """``env_factory`` for ``--fake`` (the training app's loader signature)."""
+    return fake_factory(seed)
 
 
 def force_stats(dm_env, steps: int, rng: np.random.Generator) -> dict:
@@ -161,6 +194,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--stop-rule", default="force", choices=["force", "displacement"])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--force-stats", action="store_true")
+    parser.add_argument("--updates", type=int, default=20, help="timed gradient updates (0: skip)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(0)

@@ -116,3 +116,14 @@ def test_soak_samples_memory_and_throughput(tmp_path):
     assert samples[-1]["rss_children_mb"] > 50  # the collector worker is measured too
     assert result["decisions_per_s"]["median"] > 0 and result["rss_growth_after_settle_pct"] is not None
     assert (tmp_path / "run" / "checkpoints" / "LATEST").is_file()
+
+
+@pytest.mark.timeout(240)
+def test_collection_measures_update_rate():
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "collection.py"), "--fake", "--repeats", "1",
+                           "--workers", "1", "--steps", "50", "--decisions", "20", "--updates", "2"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=230)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["update_steps_per_s"] > 0 and result["decisions_per_s_w1"] > 0
