@@ -195,7 +195,27 @@ def test_smoke_cli_real_simulator(tmp_path):
     logged = read_csv_scalars(run_dir / "logs")["train/primitive_steps"]
     assert logged[-1] == (40, float(summary["counters"]["primitive_steps"]))
     out = tmp_path / "case1.json"
-    _run(["-m", "velcro_rl.evaluate", f"checkpoint={run_dir}", "case=1", "episodes=1", "progress=false",
-          f"output={out}", f"hydra.run.dir={tmp_path}"], timeout=170)
+    _run(["-m", "velcro_rl.evaluate", f"checkpoint={run_dir}", "case=1", "episodes=2", "workers=2",
+          "progress=false", f"output={out}", f"hydra.run.dir={tmp_path}"], timeout=170)
     report = json.loads(out.read_text())
-    assert report["summary"]["episodes"] == 1 and report["episodes"][0]["geometry"]["kind"] == "flat"
+    assert report["summary"]["episodes"] == 2 and report["episodes"][0]["geometry"]["kind"] == "flat"
+    # the real simulator is deterministic: one in-process worker reproduces the two-worker run exactly
+    from velcro_rl.evaluate import evaluate_checkpoint, test_geometries
+
+    serial, _ = evaluate_checkpoint(run_dir, test_geometries(1, 2), workers=1)
+    assert [r.to_dict() for r in serial] == report["episodes"], "results depend on the number of workers"
+
+
+@pytest.mark.parametrize("agent, tau, obs, env, logger", COMBOS)
+def test_one_training_iteration_real_simulator(tmp_path, agent, tau, obs, env, logger):
+    """Every env / agent / obs / tau value builds and takes a gradient step on the real simulator."""
+    from velcro_rl.train import train
+
+    real = [o for o in TINY if not o.startswith(("env_factory=", "+env.task_kwargs.time_limit"))]
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose("train", overrides=[f"agent={agent}", f"tau={tau}", f"obs={obs}", f"env={env}",
+                                          "logger=none", *real, "+env.task_kwargs.max_actions=6"])
+    summary = train(cfg, run_dir=tmp_path)
+    n = summary["counters"]
+    assert n["frames"] == 20 and n["updates"] >= 1 and n["episodes"] >= 2
+    assert summary["last_eval"]["episodes"] == 1
