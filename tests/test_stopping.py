@@ -283,3 +283,42 @@ def test_nonfinite_updates_are_skipped_and_never_reach_the_weights(tmp_path, mon
     for key, value in t.loss_module.state_dict().items():
         assert torch.equal(value, before[key]), f"{key} changed"
     assert not t.optimizer.state_dict()["state"], "the optimiser accumulated state from a skipped update"
+
+
+@pytest.mark.timeout(400)
+def test_sigkill_and_resume_with_non_default_groups_on_the_real_simulator(tmp_path):
+    """Real simulator, non-default groups: SIGKILL mid-run, then the same command line plus resume=
+    continues from the last checkpoint with the run's own selections."""
+    run_dir = tmp_path / "run"
+    groups = ["env=case3", "agent=singlestep", "obs=no_position", "logger=csv"]
+    small = ["train.progress=false", "train.frames_per_batch=10", "train.learning_starts=10",
+             "train.updates_per_batch=1", "replay.batch_size=4", "eval.episodes=1", "eval.every_frames=1000",
+             "checkpoint.every_frames=20", "checkpoint.every_minutes=null", "train.total_frames=100000",
+             "train.max_minutes=null", "train.async_collection=false", "env.norm_steps=10",
+             "+env.task_kwargs.max_actions=8"]
+    cmd = [sys.executable, "-m", "velcro_rl.train", *groups, *small]
+    proc = subprocess.Popen([*cmd, f"hydra.run.dir={run_dir}"], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 240
+    while sum(e["event"] == "checkpoint" for e in _events(run_dir)) < 2:
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        assert time.monotonic() < deadline, "no checkpoints in time"
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    state, _ = ck.load_checkpoint(run_dir)
+    assert state["groups"]["env"] == "case3" and state["groups"]["obs"] == "no_position"
+    frames = state["counters"]["frames"]
+    out = subprocess.run([*cmd, f"hydra.run.dir={tmp_path / 'again'}", f"resume={run_dir}",
+                          f"train.total_frames={frames + 20}"],
+                         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    resume = [e for e in _events(run_dir) if e["event"] == "resume"][-1]
+    assert {k: resume[k] for k in ("frames", "episodes", "updates", "batches")} == {
+        k: state["counters"][k] for k in ("frames", "episodes", "updates", "batches")}
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["counters"]["frames"] == frames + 20 and summary["exp_name"].startswith("singlestep-no_position")
+    refused = subprocess.run([*cmd[:3], "env=case1", *groups[1:], *small, f"resume={run_dir}",
+                              f"hydra.run.dir={tmp_path / 'refused'}"],
+                             cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=240)
+    assert refused.returncode != 0 and "started with env=case3" in refused.stderr + refused.stdout
