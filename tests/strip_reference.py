@@ -1,5 +1,7 @@
 """The strip step as it was first written, in vectorised numpy: the reference that the compiled
-kernels (``velcro_rl/envs/strip_kernels.py``) are checked against. Not used by the library."""
+kernels (``velcro_rl/envs/strip_kernels.py``) are checked against. Every piece is its own numpy code
+(the linearised solve, the line search's step energy, the hook damage and breaks); it shares only
+the data layout with :class:`Strip`. Not used by the library."""
 
 from __future__ import annotations
 
@@ -16,6 +18,48 @@ class ReferenceStrip(Strip):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._build_scatter_indices()
+
+    def step_energy(self, x, start, handle_points, dt) -> float:
+        """The step energy in numpy (the line search's objective; independent of the compiled kernel):
+        tension-only links and handle links, hooks (shear stiffness in every direction plus the extra
+        normal stiffness, scaled by the share still engaged), the surface penalty, gravity and drag."""
+        p = self.params
+        x = np.asarray(x, float)
+
+        def springs(delta, rest, k):
+            stretch = np.maximum(np.linalg.norm(delta, axis=1) - rest, 0.0)
+            return 0.5 * k * float(np.sum(stretch * stretch))
+
+        e = springs(x[self._link_b] - x[self._link_a], self.rest_lengths, p.link_stiffness)
+        e += springs(x[self.handle_nodes] - np.asarray(handle_points, float), self.handle_rest_lengths,
+                     p.link_stiffness)
+        intact = np.where(self.attached, 1.0 - self.damage, 0.0)
+        offset = x - self.anchors
+        normal = np.einsum("ij,ij->i", offset, self.normals)
+        e += 0.5 * float(np.sum(intact * (self._hook_shear_stiffness * np.sum(offset * offset, axis=1)
+                                          + (p.hook_stiffness - self._hook_shear_stiffness) * normal * normal)))
+        depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
+        e += 0.5 * p.surface_stiffness * float(np.sum(np.minimum(depth, 0.0) ** 2))
+        e += p.node_mass * p.gravity * float(np.sum(x[:, 2]))
+        e += 0.5 * (p.drag / dt) * float(np.sum((x - np.asarray(start, float)) ** 2))
+        return e
+
+    def break_hooks(self) -> np.ndarray:
+        """Hook damage and breaks in numpy: the strength ellipsoid ``lam``, linear softening from
+        ``hook_damage_onset`` (never healing), detached at ``lam >= 1``."""
+        p = self.params
+        offset = self.positions - self.anchors
+        normal = np.einsum("ij,ij->i", offset, self.normals)
+        shear2 = np.maximum(np.sum(offset * offset, axis=1) - normal * normal, 0.0)
+        lam = np.sqrt((np.maximum(normal, 0.0) / p.hook_break_length) ** 2 + shear2 / p.hook_shear_break_length ** 2)
+        broken = np.flatnonzero(self.attached & (lam >= 1.0))
+        softening = self.attached & (lam < 1.0) & (lam > p.hook_damage_onset)
+        if p.hook_damage_onset < 1.0:
+            self.damage[softening] = np.maximum(self.damage[softening],
+                                                (lam[softening] - p.hook_damage_onset) / (1.0 - p.hook_damage_onset))
+        self.attached[broken] = False
+        self.damage[broken] = 1.0
+        return broken.astype(np.int64)
 
     def solve_once(self, handle_points, handle_centre, dt):
         self._step(np.asarray(handle_points, float), np.asarray(handle_centre, float), dt)

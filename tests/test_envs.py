@@ -373,6 +373,10 @@ def test_compiled_strip_step_matches_the_numpy_reference(geometry):
             np.testing.assert_allclose(compiled.handle_wrench, reference.handle_wrench, rtol=1e-7, atol=1e-7)
             np.testing.assert_allclose(compiled.handle_stiffness, reference.handle_stiffness, rtol=1e-7, atol=1e-5)
             np.testing.assert_allclose(compiled._handle_response, reference._handle_response, rtol=0, atol=1e-9)
+        start = compiled.positions + rng.normal(size=compiled.positions.shape) * 1e-3
+        energies = [Strip.step_energy(compiled, compiled.positions, start, handle, 0.0049),
+                    reference.step_energy(compiled.positions, start, handle, 0.0049)]  # numba vs numpy
+        assert energies[0] == pytest.approx(energies[1], rel=1e-10, abs=1e-10)
         broken = [strip.break_hooks() for strip in strips]
         np.testing.assert_allclose(compiled.damage, reference.damage, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(*broken)
