@@ -35,20 +35,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, machine_info, save_and_emit  # noqa: E402
 
+from velcro_rl.logging_utils import read_events  # noqa: E402
+
 SCENARIOS = ("sigint", "sigterm", "kill_worker")
 COUNTERS = ("frames", "episodes", "updates", "batches")
-
-
-def _events(run_dir: Path) -> list[dict]:
-    path = run_dir / "events.jsonl"
-    out = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                out.append(json.loads(line))
-            except ValueError:
-                pass
-    return out
 
 
 def _alive(pid: int) -> bool:
@@ -66,7 +56,7 @@ def scenario(name: str, after: float, resume_frames: int, overrides: list[str], 
     proc = subprocess.Popen([*cmd, f"hydra.run.dir={run_dir}"], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
                             start_new_session=True)
     time.sleep(after)
-    workers = [p for e in _events(run_dir) if e["event"] == "collector" for p in e["worker_pids"]]
+    workers = [p for e in read_events(run_dir) if e["event"] == "collector" for p in e["worker_pids"]]
     t_signal = time.time()
     if name == "sigint":
         os.killpg(proc.pid, signal.SIGINT)
@@ -102,7 +92,7 @@ def scenario(name: str, after: float, resume_frames: int, overrides: list[str], 
                          cwd=REPO, capture_output=True, text=True, timeout=900)
     row["resume_exit_status"] = out.returncode
     row["resume_seconds"] = round(time.monotonic() - t0, 1)
-    resumed = [e for e in _events(run_dir) if e["event"] == "resume"]
+    resumed = [e for e in read_events(run_dir) if e["event"] == "resume"]
     row["resume_counters"] = {k: resumed[-1].get(k) for k in COUNTERS} if resumed else None
     row["resume_continues_exactly"] = bool(resumed) and row["resume_counters"] == final
     after_resume = json.loads(summary_path.read_text()) if summary_path.exists() else {}

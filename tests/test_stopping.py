@@ -18,7 +18,9 @@ from pathlib import Path
 
 import pytest
 
+from test_resume import _env
 from velcro_rl import checkpoint as ck
+from velcro_rl.logging_utils import read_events
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = "app_fakes:fake_load"
@@ -30,25 +32,6 @@ RUN = [
     "train.async_collection=true", "agent.qnet.mlp_hidden=[16,16]", "agent.qnet.lstm_hidden=8",
     "agent.qnet.tactile_lstm_hidden=8", "agent.qnet.tactile_hidden=16", "agent.qnet.feature_dim=8",
 ]
-
-
-def _env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
-    env["HYDRA_FULL_ERROR"] = "1"
-    return env
-
-
-def _events(run_dir: Path) -> list[dict]:
-    path = run_dir / "events.jsonl"
-    out = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                out.append(json.loads(line))
-            except ValueError:
-                pass
-    return out
 
 
 def _start(run_dir: Path, *extra: str) -> subprocess.Popen:
@@ -70,7 +53,7 @@ def _wait_training(proc: subprocess.Popen, run_dir: Path, frames: int = 60, time
         if files:
             rows = [r for r in files[0].read_text().splitlines() if r.count(",") == 1]
             if rows and int(rows[-1].split(",")[0]) >= frames:
-                pids = [p for e in _events(run_dir) if e["event"] == "collector" for p in e["worker_pids"]]
+                pids = [p for e in read_events(run_dir) if e["event"] == "collector" for p in e["worker_pids"]]
                 assert pids, "the run did not record its collector worker"
                 return pids
         time.sleep(0.1)
@@ -121,7 +104,7 @@ def test_signal_to_process_group_stops_with_checkpoint_and_resumes(tmp_path, sig
         cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=150,
     )
     assert out.returncode == 0, out.stderr[-4000:]
-    resume = [e for e in _events(run_dir) if e["event"] == "resume"]
+    resume = [e for e in read_events(run_dir) if e["event"] == "resume"]
     assert len(resume) == 1
     for key in ("frames", "episodes", "updates", "batches"):
         assert resume[0][key] == summary["counters"][key], key
@@ -300,7 +283,7 @@ def test_sigkill_and_resume_with_non_default_groups_on_the_real_simulator(tmp_pa
     proc = subprocess.Popen([*cmd, f"hydra.run.dir={run_dir}"], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 240
-    while sum(e["event"] == "checkpoint" for e in _events(run_dir)) < 2:
+    while sum(e["event"] == "checkpoint" for e in read_events(run_dir)) < 2:
         assert proc.poll() is None, proc.stderr.read()[-3000:]
         assert time.monotonic() < deadline, "no checkpoints in time"
         time.sleep(0.2)
@@ -313,7 +296,7 @@ def test_sigkill_and_resume_with_non_default_groups_on_the_real_simulator(tmp_pa
                           f"train.total_frames={frames + 20}"],
                          cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr[-3000:]
-    resume = [e for e in _events(run_dir) if e["event"] == "resume"][-1]
+    resume = [e for e in read_events(run_dir) if e["event"] == "resume"][-1]
     assert {k: resume[k] for k in ("frames", "episodes", "updates", "batches")} == {
         k: state["counters"][k] for k in ("frames", "episodes", "updates", "batches")}
     summary = json.loads((run_dir / "summary.json").read_text())

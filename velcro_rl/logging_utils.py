@@ -86,6 +86,20 @@ def read_csv_scalars(csv_dir: str | os.PathLike) -> dict[str, list[tuple[int, fl
     return out
 
 
+def read_events(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """The run's ``events.jsonl`` (checkpoints, resumes, validations, collector workers) as dicts;
+    a line torn by a kill is skipped."""
+    path = Path(run_dir) / "events.jsonl"
+    out = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                pass
+    return out
+
+
 _WANDB_BLOCK = 32768  # the .wandb file is a LevelDB-style log: 32 KiB blocks of (crc, length, type) records
 
 
