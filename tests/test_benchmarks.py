@@ -127,3 +127,15 @@ def test_collection_measures_update_rate():
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["update_steps_per_s"] > 0 and result["decisions_per_s_w1"] > 0
+
+
+@pytest.mark.timeout(120)
+def test_tactile_rule_runs(tmp_path):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "tactile_rule.py"), "--episodes", "1",
+                           "--cases", "1", "--workers", "1", "--out", str(tmp_path / "r.json")],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=110)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    case = result["cases"]["case1"]
+    assert case["episodes"] == 1 and sum(case["outcomes"].values()) == 1 and 0.0 <= case["success"] <= 1.0
