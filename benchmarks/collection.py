@@ -10,7 +10,9 @@ Measures, with a uniform random policy and one torch thread per process:
 * ``wrapper_own``: inside the wrapped run, the time not spent in the dm_control env's ``step``/``reset``
   (the TorchRL side alone), and ``overhead_ratio_in_run`` = wrapped / (wrapped - own);
 * primitive steps/s and decisions/s of the multi-step env (``--tau``, default 8) with 1 and 2 workers
-  (``ParallelEnv`` for 2).
+  (``ParallelEnv`` for 2), and so the mean primitives per decision of a random policy;
+* the mean primitives per decision when GeomGreedy chooses the primitives (``--geom-greedy-decisions``);
+* gradient updates per second of the default training config (``--updates``).
 
 Prints a table, then as its LAST stdout line one JSON object with every figure. ``--fake`` runs on the fake
 env of tests/fake_velcro.py instead (its steps are ~100x cheaper, so its overhead ratio is not meaningful
@@ -121,6 +123,41 @@ def rollout_rates(env, decisions: int) -> tuple[float, float, float]:
     return 1e3 * dt / primitives, primitives / dt, n_decisions / dt
 
 
+class _TimeStepView:
+    """The parts of a dm_env TimeStep that a scripted policy reads, from a TorchRL observation."""
+
+    def __init__(self, td, keys, first: bool):
+        self.observation = {k: td.get(k).numpy() for k in keys}
+        self._first = first
+
+    def first(self) -> bool:
+        return self._first
+
+
+def geom_greedy_primitives_per_decision(name: str, tau: int, decisions: int) -> float:
+    """Mean primitives per decision when GeomGreedy picks each decision's primitive and the macro
+    transform (default force threshold, ``tau``) repeats it while the fingertip force stays weak."""
+    from velcro_rl.baselines import GeomGreedy
+    from velcro_rl.envs import spec as S
+
+    keys = (S.POSITION, *S.PRIVILEGED_KEYS)
+    env = make_env(EnvConfig(name=name, seed=0, tau=tau, normalize=False, task_kwargs={"privileged": True}))
+    try:
+        policy, td, first, primitives = GeomGreedy(), env.reset(), True, 0
+        for _ in range(decisions):
+            action = policy(_TimeStepView(td, keys, first))
+            td.set("action", torch.nn.functional.one_hot(torch.tensor(action), S.NUM_ACTIONS))
+            nxt = env.step(td)["next"]
+            primitives += int(nxt.get("macro_steps"))
+            if bool(nxt.get("done")):
+                td, first = env.reset(), True
+            else:
+                td, first = nxt, False
+        return primitives / decisions
+    finally:
+        env.close()
+
+
 def update_steps_per_s(args) -> float | None:
     """Gradient updates per second of the default training config (sequence double DQN on ``[B, T]``
     replayed slices, the default Q-network, ``tau=args.tau``), timed on real collected data.
@@ -195,6 +232,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--force-stats", action="store_true")
     parser.add_argument("--updates", type=int, default=20, help="timed gradient updates (0: skip)")
+    parser.add_argument("--geom-greedy-decisions", type=int, default=200,
+                        help="decisions of GeomGreedy through the macro transform (0: skip)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -260,6 +299,10 @@ def main(argv=None) -> dict:
         result[f"primitive_steps_per_s_w{workers}"] = prim_s
         result[f"decisions_per_s_w{workers}"] = dec_s
         result[f"primitives_per_decision_w{workers}"] = prim_s / dec_s
+
+    if not args.fake and args.geom_greedy_decisions > 0:
+        result[f"geom_greedy_primitives_per_decision_tau{args.tau}"] = geom_greedy_primitives_per_decision(
+            args.name, args.tau, args.geom_greedy_decisions)
 
     updates = update_steps_per_s(args)
     if updates is not None:

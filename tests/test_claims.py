@@ -106,7 +106,7 @@ def test_evaluate_app_runs_geom_greedy_on_the_real_simulator(tmp_path):
 
 def test_hydra_multirun_runs_every_job(tmp_path):
     out = _run([sys.executable, "-m", "velcro_rl.train", "-m", "experiment=smoke", "agent=reactive,singlestep",
-                "env_factory=app_fakes:fake_load", "+env.task_kwargs.time_limit=8", "env.norm_steps=10",
+                "+env.task_kwargs.max_actions=6", "env.norm_steps=10",  # the real simulator
                 "logger=none", "train.total_frames=20", "train.frames_per_batch=10", "train.learning_starts=10",
                 "eval.episodes=1", "train.progress=false", f"hydra.sweep.dir={tmp_path}"], timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
