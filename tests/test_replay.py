@@ -321,3 +321,23 @@ def test_buffer_restored_mid_run_equals_the_original(tmp_path, prioritized):
         warnings.simplefilter("error")  # "last_cursor is None" no longer appears
         rb3.loads(tmp_path / "replay", flush_staged=False)
         rb3.dumps(tmp_path / "again")
+
+
+@pytest.mark.parametrize("preallocate", [True, False])
+def test_preallocated_storage_is_resident_from_the_first_episode(preallocate):
+    """With ``preallocate`` the whole storage is written at creation (resident memory flat from then
+    on); without it the pages fill as the buffer does. Either way the first episode is intact."""
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * 4096 / 2**20
+
+    rb = make_replay_buffer(ReplayConfig(capacity=20_000, slice_len=2, batch_size=2, preallocate=preallocate))
+    n = 10
+    done = torch.zeros(n, 1, dtype=torch.bool)
+    done[-1] = True
+    data = torch.randn(n, 120, 12)  # 20,000 x 5.6 kB = 110 MB of storage
+    before = rss_mb()
+    rb.extend(TensorDict({"obs": data, ("collector", "traj_ids"): torch.zeros(n), ("next", "done"): done}, [n]))
+    grown = rss_mb() - before
+    assert (grown > 80) if preallocate else (grown < 40), grown
+    assert torch.equal(rb.buffer.storage[:n]["obs"], data)

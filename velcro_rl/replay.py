@@ -58,6 +58,10 @@ class ReplayConfig:
         pad_short: pad episodes shorter than ``slice_len`` (True) or drop them (False).
         max_staged_steps: write a still-running trajectory out once it has this many staged steps.
         device: storage device.
+        preallocate: when the storage is created (at the first episode), write zeros over all of it,
+            so the run holds its whole replay memory from the start: a machine that cannot hold it
+            fails then, not hours in, and the resident memory stays flat instead of growing until the
+            buffer is full (``benchmarks/soak.py``). False leaves the pages to be touched as they fill.
     """
 
     capacity: int = 100_000
@@ -70,6 +74,7 @@ class ReplayConfig:
     pad_short: bool = True
     max_staged_steps: int = 10_000
     device: str = "cpu"
+    preallocate: bool = True
 
     def __post_init__(self) -> None:
         if self.slice_len < 1 or self.batch_size < 1:
@@ -173,7 +178,10 @@ class SequenceReplay:
         m = episode.shape[0]
         episode.set(EPISODE_KEY, torch.full((m,), self._next_episode, dtype=torch.long, device=device))
         self._next_episode += 1
+        fresh = not self.buffer._storage.initialized
         self.buffer.extend(episode)
+        if fresh and self.cfg.preallocate:
+            self._touch_unwritten(m)
 
     # ------------------------------------------------------------------ reading
     def sample(self) -> TensorDictBase:
@@ -249,6 +257,13 @@ class SequenceReplay:
         if flush_staged:
             self.flush()
 
+
+    def _touch_unwritten(self, written: int) -> None:
+        """Write zeros over the storage rows after the first ``written`` (the lazily created storage is
+        ``torch.empty``: its pages become resident only when first written)."""
+        storage = self.buffer._storage._storage
+        for tensor in storage.values(include_nested=True, leaves_only=True):
+            tensor[written:].zero_()
 
     def _restore_last_cursor(self) -> None:
         """Give the loaded storage its "last written index" back.
