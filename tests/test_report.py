@@ -16,10 +16,11 @@ TOUCH = ROOT / "results" / "touch"
 
 
 def test_report_tables_from_real_evaluations(tmp_path):
-    out = rep.build_report([TOUCH], tmp_path / "report")
+    # the 45- and 95-minute evaluations of the same two runs: each run counts once, at its latest checkpoint
+    files = [TOUCH / f"multistep_{obs}_case2{tag}.json" for obs in ("full", "no_force") for tag in ("", "_95min")]
+    out = rep.build_report(files, tmp_path / "report")
     table1 = (tmp_path / "report" / "table1.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in table1.splitlines() if line.startswith("| Multi")}
-    # the latest checkpoint of each run counts once (results/touch holds the 45- and 95-minute evaluations)
     want = {}
     for obs in ("full", "no_force"):
         data = json.loads((TOUCH / f"multistep_{obs}_case2_95min.json").read_text())
@@ -33,7 +34,7 @@ def test_report_tables_from_real_evaluations(tmp_path):
     assert (tmp_path / "report" / "fig5.png").stat().st_size > 5000
     index = (tmp_path / "report" / "index.md").read_text()
     assert "## Table I" in index and "fig5.png" in index
-    assert out["evaluations"] >= 4
+    assert out["evaluations"] == 4
 
 
 def test_report_training_curves_from_a_run(tmp_path):

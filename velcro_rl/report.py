@@ -86,7 +86,7 @@ def latest_per_run(evaluations: Sequence[dict]) -> list[dict]:
     best: dict[tuple, dict] = {}
     for r in evaluations:
         checkpoint = r.get("checkpoint")
-        run = str(Path(checkpoint).parent.parent.name) + "|" + str(r.get("exp_name")) if checkpoint else r["agent"]
+        run = str(Path(checkpoint).parent.parent) if checkpoint else r["agent"]
         key = (run, int(r["case"]), r.get("episodes_requested"), r.get("seed"))
         frames = (r.get("counters") or {}).get("frames", 0) or 0
         if key not in best or frames > ((best[key].get("counters") or {}).get("frames", 0) or 0):
