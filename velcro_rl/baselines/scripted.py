@@ -41,14 +41,16 @@ class GeomGreedy:
     degrees in five primitives and the pinch let go).
 
     Args:
-      peel_angle: flap angle theta to hold, in degrees (0, 180).
+      peel_angle: flap angle theta to hold, in degrees (0, 180). 70 (docs/simulator.md): the lowest
+        angle, so the shortest staircase of moves, whose peak pull stayed well under the pinch's
+        limit on the test geometries; 60 lost holds, 80 needed up to 102 actions.
       lead: how far beyond its current distance from the boundary the target lies (m).
       tolerance: how far (degrees) the flap may fall below ``peel_angle`` before it is swung back;
         while heading for the target, moves that would take it there are avoided.
       step: length of one primitive (m); the task's ``delta``.
     """
 
-    def __init__(self, peel_angle: float = 80.0, lead: float = 0.015, tolerance: float = 10.0,
+    def __init__(self, peel_angle: float = 70.0, lead: float = 0.015, tolerance: float = 10.0,
                  step: float = 0.015):
         if not 0.0 < peel_angle < 180.0:
             raise ValueError(f"GeomGreedy.peel_angle must lie in (0, 180) degrees, got {peel_angle!r}")
