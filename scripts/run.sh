@@ -28,7 +28,9 @@ fi
 
 # Headless rendering: MUJOCO_GL=egl (Mesa's software EGL) unless the user chose a backend. velcro_rl
 # loads triton's LLVM before Mesa's, so egl and the TorchRL stack share a process (velcro_rl/_gl_order.py).
-export MUJOCO_GL="${MUJOCO_GL:-egl}"
+if [ -z "${MUJOCO_GL:-}" ] && { ldconfig -p 2>/dev/null | grep -q 'libEGL\.so'; }; then
+  export MUJOCO_GL=egl  # only where an EGL library exists (elsewhere dm_control picks its default)
+fi
 export WANDB_MODE="${WANDB_MODE:-offline}"
 job="${1:-train}"
 shift || true
