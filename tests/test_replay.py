@@ -3,6 +3,8 @@ prioritized slices, and a collector -> replay -> loss run on the fake velcro env
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -321,6 +323,39 @@ def test_buffer_restored_mid_run_equals_the_original(tmp_path, prioritized):
         warnings.simplefilter("error")  # "last_cursor is None" no longer appears
         rb3.loads(tmp_path / "replay", flush_staged=False)
         rb3.dumps(tmp_path / "again")
+
+
+def _dir_bytes(path) -> int:
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_checkpoint_of_a_partly_filled_buffer_holds_only_written_rows(tmp_path, prioritized):
+    """A checkpoint's size follows what was collected, not the capacity, and still restores every entry
+    (rows past the written ones come back as zeros and are never sampled), then writing goes on alike."""
+    small = ReplayConfig(capacity=60, slice_len=3, batch_size=4, prioritized=prioritized)
+    large = ReplayConfig(capacity=6000, slice_len=3, batch_size=4, prioritized=prioritized)
+    batches = list(FakeCollector([[5, 8, 2], [7, 4]], frames=3).batches())
+    sizes = {}
+    for name, cfg in (("small", small), ("large", large)):
+        rb = make_replay_buffer(cfg)
+        for b in batches:
+            rb.extend(b.clone())
+        assert 0 < len(rb) < small.capacity
+        rb.dumps(tmp_path / name)
+        sizes[name] = _dir_bytes(tmp_path / name / "buffer" / "storage")
+        rb2 = make_replay_buffer(cfg)
+        rb2.loads(tmp_path / name, flush_staged=False)
+        a, b = rb.buffer._storage, rb2.buffer._storage
+        assert len(b) == len(a) and b._storage.shape == a._storage.shape == (cfg.capacity,)
+        assert (a._storage[: len(a)] == b._storage[: len(a)]).all()
+        assert rb.buffer._writer._cursor == rb2.buffer._writer._cursor
+        more = list(FakeCollector([[4, 6]], frames=3).batches())
+        for batch in more:
+            rb.extend(batch.clone())
+            rb2.extend(batch.clone())
+        assert (a._storage[: len(a)] == b._storage[: len(a)]).all()
+    assert sizes["large"] < 1.1 * sizes["small"], sizes  # 100x the capacity, about the same file
 
 
 @pytest.mark.parametrize("preallocate", [True, False])

@@ -109,12 +109,17 @@ class SequenceReplay:
             sampler = PrioritizedSliceSampler(max_capacity=cfg.capacity, alpha=cfg.alpha, beta=cfg.beta, **common)
         else:
             sampler = SliceSampler(**common)
+        storage = LazyTensorStorage(cfg.capacity, device=cfg.device)
         self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(cfg.capacity, device=cfg.device),
+            storage=storage,
             sampler=sampler,
             batch_size=cfg.batch_size * cfg.slice_len,
             priority_key="td_error",
         )
+        # Checkpoints hold the written rows only, not the whole capacity (see _SaveWrittenRows). Hooks
+        # go on after the buffer is built: the buffer gives its storage a fresh checkpointer.
+        storage.register_save_hook(_SaveWrittenRows(storage))
+        storage.register_load_hook(_PadToCapacity(storage))
         self._staged: dict[int, list[TensorDictBase]] = {}
         self._staged_len: dict[int, int] = {}
         self._next_episode = 0
@@ -278,6 +283,44 @@ class SequenceReplay:
         cursor = getattr(writer, "_cursor", None)
         if len(storage) and cursor is not None:
             storage._set_last_cursor((int(cursor) - 1) % int(storage.max_size))
+
+
+class _SaveWrittenRows:
+    """Storage save hook: write only the rows that hold data.
+
+    TorchRL's tensor-storage checkpoint memory-maps the whole preallocated storage, so every
+    checkpoint of a 50,000-decision buffer was ~0.7 GB however little had been collected (a test
+    suite wrote 14 GB, and a full disk turns the memmap write into a bus error). Until the buffer
+    wraps around, its rows ``[0, len)`` are exactly the written ones; once full, everything is kept.
+    """
+
+    def __init__(self, storage: LazyTensorStorage):
+        self.storage = storage
+
+    def __call__(self, data: TensorDictBase, path=None) -> TensorDictBase:
+        n = len(self.storage)
+        return data if n >= self.storage.max_size else data[:n]
+
+
+class _PadToCapacity:
+    """Storage load hook, the inverse of :class:`_SaveWrittenRows`: rows past the saved ones are zeros
+    (never sampled: the storage length stays the saved one). Full-size checkpoints pass unchanged."""
+
+    def __init__(self, storage: LazyTensorStorage):
+        self.storage = storage
+
+    def __call__(self, data: TensorDictBase, out=None) -> TensorDictBase:
+        n, capacity = data.shape[0], int(self.storage.max_size)
+        if n == capacity:
+            return data
+        if n > capacity:
+            raise ValueError(
+                f"replay checkpoint holds {n} rows but this buffer's capacity is {capacity}: "
+                "resume with the saved replay.capacity"
+            )
+        full = torch.zeros_like(data[:1]).expand(capacity).clone()
+        full[:n] = data
+        return full
 
 
 def make_replay_buffer(cfg: ReplayConfig | None = None) -> SequenceReplay:
