@@ -92,15 +92,18 @@ class VelcroPeel(base.Task):
         else:
             raise ValueError(f"geometry must be a Geometry, a GeometryDistribution or a callable, got {geometry!r}")
         self.params = params
-        # A seed sequence of its own, so no training seed reproduces a test set's stream.
-        self._rng = np.random.default_rng(np.random.SeedSequence([0 if seed is None else int(seed), 1])
-                                          if seed is not None else None)
+        self.reseed(seed)
         self.geometry: Geometry | None = None
         self.outcome = spec.Outcome.RUNNING
         self._actions = 0
         self._reward = 0.0
         self._tactile = np.zeros((params.num_samples, spec.TACTILE_CHANNELS))
         self._observers: list = []
+
+    def reseed(self, seed=None) -> None:
+        """Restart the geometry draws from ``seed`` (None: fresh OS entropy); the next reset uses it."""
+        # A seed sequence of its own, so no training seed reproduces a test set's stream.
+        self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]) if seed is not None else None)
 
     # -------------------------------------------------------------------------------- observers
     def add_observer(self, observer) -> None:
