@@ -249,6 +249,9 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
 def _hydra_main(cfg: DictConfig) -> float | None:
     from hydra.core.hydra_config import HydraConfig
 
+    from velcro_rl.run_control import use_standard_start_method
+
+    use_standard_start_method()  # evaluation workers under hydra/launcher=joblib
     report = run(cfg, output_dir=HydraConfig.get().runtime.output_dir)
     s = report["summary"]
     print(json.dumps({"agent": report["agent"], "case": report["case"], "output": report["output"],

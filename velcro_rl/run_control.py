@@ -37,6 +37,27 @@ def exit_status(signum: int | None) -> int:
     return 0 if signum is None else 128 + int(signum)
 
 
+STANDARD_START_METHODS = ("fork", "spawn", "forkserver")
+
+
+def use_standard_start_method() -> str | None:
+    """Make this process start its children with a standard multiprocessing method.
+
+    Inside a joblib (loky) worker, as under ``hydra/launcher=joblib``, the default start method is
+    "loky", and TorchRL would start its collector and env workers with loky's Popen, which cannot start
+    a plain ``Process`` (``'_ProcessNoWarn' object has no attribute 'env'``). Such a process switches
+    to "spawn" (TorchRL's own default); elsewhere nothing changes. Returns the method now in force.
+    """
+    import multiprocessing
+
+    method = multiprocessing.get_start_method(allow_none=True)
+    if method is not None and method not in STANDARD_START_METHODS:
+        log.info("multiprocessing start method %r (a launcher's worker): children start with 'spawn'", method)
+        multiprocessing.set_start_method("spawn", force=True)
+        method = "spawn"
+    return method
+
+
 def ignore_stop_signals() -> None:
     """In a worker process: leave SIGINT / SIGTERM to the main process (which stops the workers)."""
     for sig in STOP_SIGNALS:

@@ -723,6 +723,7 @@ def train(cfg, run_dir=None, loader=None, overrides: Sequence[str] = (), groups:
     go on (``stop_reason``), else 0.
     """
     torch.set_num_threads(1)
+    run_control.use_standard_start_method()
     trainer = Trainer(cfg, run_dir=run_dir, loader=loader, overrides=overrides, groups=groups)
     try:
         with run_control.GracefulStop(trainer.request_stop, trainer.describe_kept):
@@ -781,4 +782,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # Run the importable module's copy: launchers that pickle the task function to other processes
+    # (joblib's loky, submitit) then pickle it by reference, not this __main__ copy by value.
+    from velcro_rl import train as _importable
+
+    _importable.main()

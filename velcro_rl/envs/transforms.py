@@ -95,7 +95,9 @@ class MacroActionTransform(Transform):
     Output, per decision (all other entries, e.g. ``position`` and ``status``, come from the last primitive):
 
     * ``"tactile"`` ``[tau * n, 12]``: the ``n`` tactile samples of each of the k primitives, in order, then
-      zero padding. After reset: the reset observation's samples in the first ``n`` rows.
+      zero padding. After reset: the reset observation's samples in the first ``n`` rows. (Any other
+      env's observation works as ``tactile_key``: ``[n, C]`` per step, or a vector ``[C]`` as one
+      sample, e.g. ``examples/macro_drqn_cartpole.py``.)
     * ``"tactile_mask"`` bool ``[tau * n]``: ``True`` for the first ``k * n`` rows (``n`` after reset).
     * ``"macro_steps"`` int64 ``[1]``: k in ``1..tau`` (0 after reset); use ``gamma ** k`` as discount.
     * ``"reward"``: the sum of the k primitive rewards; done/terminated/truncated of the last primitive.
@@ -199,6 +201,8 @@ class MacroActionTransform(Transform):
             self._last_position = data.get(self.position_key)[..., :3].clone()
 
     def _write(self, data: TensorDictBase, tactiles: Sequence[torch.Tensor], k: int) -> TensorDictBase:
+        # a vector observation ``[C]`` (another env's) is one sample per primitive: ``[1, C]``
+        tactiles = [t.unsqueeze(-2) if t.ndim == 1 else t for t in tactiles]
         first = tactiles[0]
         n, channels = first.shape[-2:]
         if self._n_samples is None:
@@ -232,7 +236,7 @@ class MacroActionTransform(Transform):
         if observation_spec.shape:
             raise RuntimeError("MacroActionTransform expects an unbatched parent env")
         tactile = observation_spec[self.tactile_key]
-        n, channels = tactile.shape[-2:]
+        n, channels = tactile.shape[-2:] if len(tactile.shape) >= 2 else (1, tactile.shape[-1])
         self._n_samples = int(n)
         rows = self.tau * self._n_samples
         device = tactile.device

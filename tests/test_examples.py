@@ -1,0 +1,39 @@
+"""The examples under examples/ run (tiny budgets), as a user would start them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_macro_drqn_cartpole_example_trains_and_evaluates():
+    proc = subprocess.run([sys.executable, "examples/macro_drqn_cartpole.py", "--frames", "500", "--eval-episodes", "2"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["frames"] == 500 and result["updates"] > 0
+    assert result["final_loss"] is not None and result["final_loss"] >= 0 and result["greedy_return"] >= 1
+
+
+def test_macro_action_transform_accepts_vector_observations():
+    """The generalisation the example relies on: a [C] observation is one sample per step."""
+    import torch
+    from torchrl.envs import GymEnv, TransformedEnv
+
+    from velcro_rl.envs.transforms import MacroActionTransform
+
+    env = TransformedEnv(GymEnv("CartPole-v1"), MacroActionTransform(
+        tau=3, stop_rule="displacement", delta=1e-6, displacement_fraction=1.0,
+        tactile_key="observation", position_key="observation"))
+    env.set_seed(0)
+    td = env.reset()
+    assert td["observation"].shape == (3, 4) and td["tactile_mask"].tolist() == [True, False, False]
+    td["action"] = torch.tensor([1, 0])
+    out = env.step(td)["next"]
+    k = int(out["macro_steps"])
+    assert k == 3  # every step moves the state by more than 1e-6: the action is repeated tau times
+    assert out["tactile_mask"].sum() == k and env.observation_spec["observation"].shape == (3, 4)
