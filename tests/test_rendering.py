@@ -111,7 +111,7 @@ def test_training_validation_logs_a_video_to_wandb(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     videos = sorted((run_dir / "videos").glob("validation_*.mp4"))
     assert videos, "no validation video written"
-    media = list((run_dir / "wandb").rglob("media/videos/eval/video_*.mp4"))
+    media = list((run_dir / "wandb").rglob("media/videos/eval/case1/video_*.mp4"))
     assert media, f"no video in the W&B run: {sorted(p.name for p in (run_dir / 'wandb').rglob('*'))[:40]}"
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "eval" and e.get("video") == str(videos[-1]) for e in events)

@@ -75,7 +75,7 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
     if logger == "csv":
         scalars = read_csv_scalars(tmp_path / "logs")
         assert scalars["train/loss"] and scalars["train/loss"][-1][0] == 20
-        assert "eval/eta" in scalars and "time/decisions_per_second" in scalars
+        assert f"eval/{env}/eta" in scalars and "time/decisions_per_second" in scalars
     elif logger == "tensorboard":  # read the event file back
         from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -84,14 +84,21 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
         acc = EventAccumulator(str(events[0].parent))
         acc.Reload()
         assert [e.step for e in acc.Scalars("train/loss")][-1] == 20
-        assert "eval/eta" in acc.Tags()["scalars"]
+        assert f"eval/{env}/eta" in acc.Tags()["scalars"]
     elif logger == "wandb":  # read the offline run back, without syncing it
         from velcro_rl.logging_utils import read_wandb_offline
 
         run = read_wandb_offline(tmp_path)
         losses = [row for row in run["history"] if "train/loss" in row]
-        assert losses and losses[-1].get("train/step") == 20, losses[-1:]
-        assert "eval/eta" in run["summary"] and run["summary"]["train/loss"] == losses[-1]["train/loss"]
+        # one row per logging call, on the dashboard's axes: decisions, episodes, training minutes
+        assert losses and losses[-1]["time/decisions"] == 20, losses[-1:]
+        assert {"time/episodes", "time/train_minutes"} <= set(losses[-1])
+        evals = [row for row in run["history"] if f"eval/{env}/eta" in row]
+        assert evals and evals[-1]["time/decisions"] == 20 and "eval/eta" not in run["summary"]
+        assert run["summary"]["train/loss"] == losses[-1]["train/loss"]
+        # every metric plotted against decisions (define_metric), tags from the config
+        assert run["metrics"]["train/*"] == "time/decisions" and run["metrics"]["eval/*"] == "time/decisions"
+        assert {f"agent:{agent}", f"obs:{obs}", f"env:{env}"} <= set(run["tags"])
 
 
 def test_async_collection_iteration(tmp_path):
@@ -139,7 +146,7 @@ def test_smoke_cli(smoke_run):
     scalars = read_csv_scalars(run_dir / "logs")
     steps = [s for s, _ in scalars["train/epsilon"]]
     assert steps == list(range(20, 201, 20))
-    assert [s for s, _ in scalars["eval/eta"]] == [200]
+    assert [s for s, _ in scalars["eval/case1/eta"]] == [200]
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert [e["frames"] for e in events if e["event"] == "checkpoint"] == [100, 200]
 

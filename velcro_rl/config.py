@@ -120,7 +120,12 @@ class ValidationConfig:
         seed: first seed of the validation set.
         at_end: evaluate once more when training stops.
         video: record the first validation episode of each validation as an MP4 in
-            ``<run_dir>/videos`` and log it to W&B (``eval/video``); needs ``MUJOCO_GL=egl`` headless.
+            ``<run_dir>/videos`` and log it to W&B (``eval/<env>/video``); needs ``MUJOCO_GL=egl``
+            headless.
+        envs: named environments to validate on (``episodes`` each, from their distributions with
+            the validation seeds, never the test sets); default: the training environment. Metrics
+            are ``eval/<env>/<metric>`` (``eval/case2/eta``), e.g. ``eval.envs=[case1,case2,case3]``
+            for a Table I run trained on ``env=train``.
     """
 
     every_frames: int = 5_000
@@ -128,6 +133,7 @@ class ValidationConfig:
     seed: int = 900_000
     at_end: bool = True
     video: bool = False
+    envs: Optional[List[str]] = None
 
 
 @dataclass

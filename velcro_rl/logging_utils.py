@@ -18,6 +18,10 @@ from pathlib import Path
 from typing import Any
 
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard", "none")
+DECISIONS_AXIS = "time/decisions"
+"""W&B's default x-axis: collected decisions (the CSV and TensorBoard step)."""
+WANDB_STEP_METRICS = (DECISIONS_AXIS, "time/episodes", "time/train_minutes")
+"""x-axes a W&B panel can switch between (each logged in every row)."""
 
 
 def new_run_id() -> str:
@@ -134,9 +138,10 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     """Read back what an offline W&B run logged, without syncing it.
 
     ``run_dir`` is a training run folder (its ``wandb/offline-run-*``, newest first) or one
-    ``offline-run-*`` folder. Returns ``{"history": [row, ...], "summary": {key: value}}`` where each
-    history row is a dict of the values logged in one ``wandb.log`` call (with TorchRL's
-    ``<group>/step`` keys) and the summary holds the last value of every key.
+    ``offline-run-*`` folder. Returns ``{"history": [row, ...], "summary": {key: value}, "metrics":
+    {name or glob: step metric}, "tags": [...], "group": str, "job_type": str}`` where each history
+    row is a dict of the values logged in one ``wandb.log`` call and the summary holds the last value
+    of every key; ``metrics`` are the ``define_metric`` declarations.
     """
     from wandb.proto import wandb_internal_pb2
 
@@ -144,7 +149,7 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     files = sorted(root.glob("run-*.wandb")) or sorted(root.glob("wandb/offline-run-*/run-*.wandb"))
     if not files:
         raise FileNotFoundError(f"no offline W&B run under {root}")
-    history, summary = [], {}
+    history, summary, metrics, run = [], {}, {}, {}
     for raw in _wandb_records(files[-1]):
         record = wandb_internal_pb2.Record()
         record.ParseFromString(raw)
@@ -154,7 +159,13 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
         elif kind == "summary":
             for item in record.summary.update:
                 summary[item.key or "/".join(item.nested_key)] = json.loads(item.value_json)
-    return {"history": history, "summary": summary}
+        elif kind == "metric":
+            m = record.metric
+            metrics[m.name or m.glob_name] = m.step_metric or None
+        elif kind == "run":
+            run = {"tags": list(record.run.tags), "group": record.run.run_group, "job_type": record.run.job_type}
+    return {"history": history, "summary": summary, "metrics": metrics, **{"tags": [], "group": "", "job_type": "",
+                                                                             **run}}
 
 
 class MetricLogger:
@@ -169,6 +180,8 @@ class MetricLogger:
         project: W&B project.
         offline: W&B offline mode (default; no account or network needed).
         config: the resolved config, recorded as hyper-parameters.
+        entity, group, tags, job_type: W&B run metadata (runs of one sweep share a group; the
+            trainer tags each run with its agent, obs, tau and env).
     """
 
     def __init__(
@@ -184,6 +197,7 @@ class MetricLogger:
         entity: str | None = None,
         group: str | None = None,
         tags: list[str] | None = None,
+        job_type: str | None = None,
     ) -> None:
         if backend not in LOGGER_BACKENDS:
             raise ValueError(f"logger.backend must be one of {LOGGER_BACKENDS}, got {backend!r}")
@@ -222,6 +236,8 @@ class MetricLogger:
                 kwargs["group"] = group
             if tags:
                 kwargs["tags"] = list(tags)
+            if job_type:
+                kwargs["job_type"] = job_type
             self.logger = WandbLogger(
                 exp_name=exp_name,
                 offline=offline,
@@ -231,35 +247,57 @@ class MetricLogger:
                 log_env_packages=False,
                 **kwargs,
             )
+            self._define_wandb_metrics()
         if self.logger is not None and config is not None and resume_step is None:
             try:
                 self.logger.log_hparams(dict(config))
             except Exception:  # noqa: BLE001 - hparams are a nicety, never fatal
                 pass
 
-    def log(self, metrics: Mapping[str, float], step: int) -> None:
-        """Log scalars (names already namespaced, e.g. ``train/loss``) at ``step``."""
+    def log(self, metrics: Mapping[str, float], step: int, axes: Mapping[str, float] | None = None) -> None:
+        """Log scalars (names already namespaced, e.g. ``train/loss``) at ``step`` (decisions).
+
+        ``axes``: the dashboard's other x-axes at this step (``time/episodes``,
+        ``time/train_minutes``). W&B gets one row per call holding the metrics, ``time/decisions``
+        and the axes, every metric plotted against ``time/decisions`` by default (see
+        :data:`WANDB_STEP_METRICS`); CSV and TensorBoard log each scalar at ``step``.
+        """
         if self.logger is None or not metrics:
             return
-        for name, value in metrics.items():
-            if value is None:
-                continue
-            self.logger.log_scalar(name, float(value), step=int(step))
+        values = {name: float(value) for name, value in metrics.items() if value is not None}
+        if self.backend == "wandb":
+            row = {**values, **{k: float(v) for k, v in (axes or {}).items()}, DECISIONS_AXIS: float(step)}
+            self.logger.experiment.log(row)
+            return
+        for name, value in values.items():
+            self.logger.log_scalar(name, value, step=int(step))
 
     def log_video_file(self, name: str, path: str | os.PathLike, step: int, fps: int = 8) -> bool:
-        """Log an MP4 file (W&B: a ``wandb.Video`` at ``step``). Returns False for backends that do
-        not show videos (the file stays where it is)."""
+        """Log an MP4 file (W&B: a ``wandb.Video`` in a row with ``time/decisions`` = ``step``).
+        Returns False for backends that do not show videos (the file stays where it is)."""
         if self.logger is None or self.backend != "wandb":
             return False
         import wandb
 
-        payload = {name: wandb.Video(str(path), fps=fps, format="mp4")}
-        log_payload = getattr(self.logger, "_log_payload", None)  # TorchRL's own step handling, as for scalars
-        if log_payload is not None:
-            log_payload(payload, step=int(step), commit=True, override_global_step=False)
-        else:
-            self.logger.experiment.log(payload, step=int(step))
+        self.logger.experiment.log({name: wandb.Video(str(path), fps=fps, format="mp4"), DECISIONS_AXIS: float(step)})
         return True
+
+    def summarize_best(self, names: list[str]) -> None:
+        """W&B: keep the best (max) value of ``names`` in the run summary beside the last one (e.g.
+        the validation success ``eval/case2/eta``, to sort runs by it). No-op for other backends."""
+        if self.logger is None or self.backend != "wandb":
+            return
+        for name in names:
+            self.logger.experiment.define_metric(name, step_metric=DECISIONS_AXIS, summary="max,last")
+
+    def _define_wandb_metrics(self) -> None:
+        """Step axes for the dashboard: every metric against decisions by default, with episodes and
+        training minutes available as x-axes."""
+        run = self.logger.experiment
+        for axis in WANDB_STEP_METRICS:
+            run.define_metric(axis, hidden=False)
+        for prefix in ("train", "eval", "time"):
+            run.define_metric(f"{prefix}/*", step_metric=DECISIONS_AXIS)
 
     def close(self) -> None:
         """Flush and close the backend (``wandb.finish`` for W&B)."""

@@ -140,6 +140,26 @@ def default_exp_name(cfg: DictConfig) -> str:
     return f"{cfg.agent.name}-{cfg.env.obs}-tau{cfg.env.tau}-{name}-s{cfg.seed}"
 
 
+def run_tags(cfg: DictConfig) -> list[str]:
+    """Dashboard tags of a run: ``agent:<name>``, ``obs:<ablation>``, ``tau:<k>``, ``env:<name>``."""
+    env = cfg.env.name if isinstance(cfg.env.name, str) else "geometry"
+    return [f"agent:{cfg.agent.name}", f"obs:{cfg.env.obs}", f"tau:{cfg.env.tau}", f"env:{env}"]
+
+
+def _sweep_name() -> str | None:
+    """In a Hydra multirun, the sweep folder's name (the W&B group of its runs); else None."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        hc = HydraConfig.get()
+        if hc.mode == RunMode.MULTIRUN:
+            return "_".join(Path(hc.sweep.dir).parts[-2:])
+    except Exception:  # noqa: BLE001 - not under Hydra
+        pass
+    return None
+
+
 # ------------------------------------------------------------------------------------------ trainer
 class Trainer:
     """One training run: builds every component from a config, runs the loop, checkpoints.
@@ -200,6 +220,12 @@ class Trainer:
         from velcro_rl.replay import ReplayConfig
 
         self.env_cfg: EnvConfig = to_dataclass(EnvConfig, c.env)
+        if c.eval.envs:
+            from velcro_rl.envs import names
+
+            unknown = [e for e in c.eval.envs if e not in names()]
+            if unknown:
+                raise ValueError(f"eval.envs: unknown environment(s) {unknown}; choose from {names()}")
         self.qnet_cfg = to_dataclass(QNetConfig, c.agent.qnet)
         self.explore_cfg = to_dataclass(ExplorationConfig, c.exploration)
         self.loss_cfg = to_dataclass(DQNConfig, c.loss)
@@ -267,10 +293,12 @@ class Trainer:
             offline=c.logger.offline,
             config=OmegaConf.to_container(c, resolve=True),
             entity=c.logger.entity,
-            group=c.logger.group,
-            tags=list(c.logger.tags),
+            group=c.logger.group or _sweep_name(),
+            tags=[*c.logger.tags, *run_tags(c)],
+            job_type=self.exp_name.rsplit("-s", 1)[0],
         )
         self.run_id = self.logger.run_id
+        self.logger.summarize_best([f"eval/{name}/eta" for name in self.validation_envs()])
         self.collector = self._make_collector()
         workers = [p.pid for p in self._worker_processes()]
         if workers:
@@ -373,15 +401,53 @@ class Trainer:
             f.write(json.dumps({"event": kind, "time": time.time(), **data}) + "\n")
 
     # ------------------------------------------------------------------ loop pieces
+    def validation_envs(self) -> dict[str, Any]:
+        """``{label: environment}`` of the validation set: ``eval.envs`` by name, default the training
+        env (labelled ``geometry`` when it is a programmatic geometry rather than a name)."""
+        envs = self.cfg.eval.envs
+        if envs:
+            return {str(e): str(e) for e in envs}
+        name = self.env_cfg.name
+        return {name if isinstance(name, str) else "geometry": name}
+
     def validate(self) -> dict:
-        """Greedy episodes on the fixed validation set; returns the :func:`summarize` dict."""
+        """Greedy episodes on the fixed validation set of every validation env.
+
+        Logs ``eval/<env>/<metric>``; returns the :func:`summarize` dict of the first env (also kept
+        as ``last_eval``, with every env's summary under ``last_eval["envs"]``).
+        """
+        v = self.cfg.eval
+        t0 = time.monotonic()
+        metrics, by_env, video_logged = {}, {}, []
+        for i, (env_name, target) in enumerate(self.validation_envs().items()):
+            summary, video = self._validate_one(target, record=bool(v.video) and i == 0)
+            by_env[env_name] = summary
+            metrics.update(flat_metrics(summary, prefix=f"eval/{env_name}/"))
+            if video is not None and video.is_file():
+                video_logged.append((f"eval/{env_name}/video", video))
+        seconds = time.monotonic() - t0
+        first_name = next(iter(by_env))
+        summary = {**by_env[first_name], "seconds": seconds}
+        self.counters["last_eval_frames"] = self.counters["frames"]
+        self.last_eval = {"frames": self.counters["frames"], "env": first_name, **summary,
+                          "envs": {k: dict(s_) for k, s_ in by_env.items()}}
+        metrics["time/eval_seconds"] = seconds
+        self.logger.log(metrics, step=self.counters["frames"], axes=self._axes())
+        for name, video in video_logged:
+            self.logger.log_video_file(name, video, step=self.counters["frames"])
+        self._event("eval", frames=self.counters["frames"], **{k: summary[k] for k in ("eta", "G", "t_f", "episodes")},
+                    envs={k: {m: s_[m] for m in ("eta", "G", "t_f")} for k, s_ in by_env.items()},
+                    **({"video": str(video_logged[0][1])} if video_logged else {}))
+        return summary
+
+    def _validate_one(self, env_name, record: bool):
+        """(summary, video path or None) of the validation episodes on one named env."""
         from velcro_rl.rollouts import run_qnet_episodes
 
         v = self.cfg.eval
-        t0 = time.monotonic()
-        geometries = [self.env_cfg.name] * int(v.episodes)
+        geometries = [env_name] * int(v.episodes)
         video = None
-        if v.video and not getattr(self, "_video_failed", False):
+        if record and not getattr(self, "_video_failed", False):
             video = self.run_dir / "videos" / f"validation_{self.counters['frames']:012d}.mp4"
             title = f"{self.exp_name}  {self.counters['frames']} decisions"
         try:
@@ -394,18 +460,13 @@ class Trainer:
             self._video_failed, video = True, None
             results = run_qnet_episodes(self.qnet, self.env_cfg, geometries, self.norm_state, self.loader,
                                         seed=v.seed)
-        summary = summarize(results)
-        summary["seconds"] = time.monotonic() - t0
-        self.counters["last_eval_frames"] = self.counters["frames"]
-        self.last_eval = {"frames": self.counters["frames"], **summary}
-        metrics = flat_metrics({k: v_ for k, v_ in summary.items() if k != "seconds"}, prefix="eval/")
-        metrics["time/eval_seconds"] = summary["seconds"]
-        self.logger.log(metrics, step=self.counters["frames"])
-        if video is not None and video.is_file():
-            self.logger.log_video_file("eval/video", video, step=self.counters["frames"])
-        self._event("eval", frames=self.counters["frames"], **{k: summary[k] for k in ("eta", "G", "t_f", "episodes")},
-                    **({"video": str(video)} if video is not None else {}))
-        return summary
+        return summarize(results), video
+
+    def _axes(self) -> dict[str, float]:
+        """The dashboard's x-axes at this moment: decisions, episodes, training wall time."""
+        n = self.counters
+        return {"time/decisions": float(n["frames"]), "time/episodes": float(n["episodes"]),
+                "time/train_minutes": float(n["train_seconds"]) / 60.0}
 
     def _update(self) -> dict[str, float]:
         from torchrl.modules import set_recurrent_mode
@@ -552,7 +613,7 @@ class Trainer:
                             "train/updates": float(n["updates"]),
                         }
                     )
-                    self.logger.log(metrics, step=n["frames"])
+                    self.logger.log(metrics, step=n["frames"], axes=self._axes())
                     if bar is not None:
                         bar.update(batch.numel())
                         post = {"eps": f"{metrics['train/epsilon']:.3f}", "ep": n["episodes"]}

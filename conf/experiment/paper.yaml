@@ -35,6 +35,7 @@ train:
 eval:
   every_frames: 20000
   episodes: 20
+  envs: [case1, case2, case3]  # validation on each test case's distribution (not its test set)
 checkpoint:
   every_frames: 10000
   every_minutes: 30.0

@@ -1,0 +1,43 @@
+"""Dashboard-facing metrics: validation per named env (eval/<env>/...), run tags, bad eval.envs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_resume import _tiny_cfg  # noqa: E402
+
+from velcro_rl.logging_utils import read_csv_scalars  # noqa: E402
+from velcro_rl.train import Trainer, run_tags  # noqa: E402
+
+
+def test_validation_on_several_envs_logs_each_under_its_name(tmp_path):
+    cfg = _tiny_cfg(tmp_path, frames=20)
+    cfg["logger"] = {"backend": "csv"}
+    cfg["eval"] = {"every_frames": 0, "episodes": 1, "envs": ["case1", "case3"]}
+    t = Trainer(cfg, run_dir=tmp_path / "run")
+    summary = t.run()
+    t.close()
+    scalars = read_csv_scalars(tmp_path / "run" / "logs")
+    for env in ("case1", "case3"):
+        assert [s for s, _ in scalars[f"eval/{env}/eta"]] == [20]
+        assert f"eval/{env}/G" in scalars
+    assert "eval/eta" not in scalars
+    assert set(summary["last_eval"]["envs"]) == {"case1", "case3"} and summary["last_eval"]["env"] == "case1"
+
+
+def test_unknown_validation_env_is_refused_by_name(tmp_path):
+    cfg = _tiny_cfg(tmp_path)
+    cfg["eval"] = {"envs": ["case1", "case9"]}
+    with pytest.raises(ValueError, match=r"eval.envs: unknown environment\(s\) \['case9'\]"):
+        Trainer(cfg, run_dir=tmp_path / "run").build()
+
+
+def test_run_tags_name_agent_obs_tau_env():
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create({"agent": {"name": "multistep"}, "env": {"obs": "no_force", "tau": 4, "name": "train"}})
+    assert run_tags(cfg) == ["agent:multistep", "obs:no_force", "tau:4", "env:train"]
