@@ -21,7 +21,7 @@ if [ ! -f "$STAMP" ]; then
   echo "[velcro-rl] setting up $VENV (first run: a few minutes)" >&2
   [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip
-  "$VENV/bin/python" -m pip install --quiet -e '.[dev]'
+  "$VENV/bin/python" -m pip install --quiet -e '.[dev,ray]'
   rm -f "$VENV"/.installed-*
   touch "$STAMP"
 fi

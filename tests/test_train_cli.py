@@ -101,14 +101,18 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
         assert {f"agent:{agent}", f"obs:{obs}", f"env:{env}"} <= set(run["tags"])
 
 
-def test_async_collection_iteration(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_async_collection_iteration(tmp_path, workers):
     from velcro_rl.train import train
 
     with initialize_config_dir(config_dir=CONF, version_base=None):
-        cfg = compose("train", overrides=["logger=none", *TINY, "train.async_collection=true"])
+        cfg = compose("train", overrides=["logger=none", *TINY, "train.async_collection=true",
+                                          f"collector.num_collectors={workers}"])
     summary = train(cfg, run_dir=tmp_path)
     assert summary["counters"]["frames"] == 20 and summary["counters"]["updates"] >= 1
     assert summary["last_eval"]["episodes"] == 1
+    pids = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert [len(e["worker_pids"]) for e in pids if e["event"] == "collector"] == [workers]
 
 
 def _run(args, timeout=120, cwd=ROOT):

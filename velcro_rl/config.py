@@ -136,6 +136,38 @@ class ValidationConfig:
     envs: Optional[List[str]] = None
 
 
+COLLECTOR_BACKENDS = ("local", "ray")
+
+
+@dataclass
+class CollectorConfig:
+    """Where the training episodes are collected (config group ``collector``).
+
+    Attributes:
+        backend: ``"local"`` (this process, or one worker process with ``train.async_collection``) or
+            ``"ray"`` (TorchRL's Ray collector: ``num_collectors`` remote environment workers on a Ray
+            cluster, asynchronous, feeding this training loop; needs ``pip install velcro-rl[ray]``).
+        num_collectors: collector workers, each with one env and its own env seed: Ray's remote
+            workers, or the local worker processes of ``train.async_collection``.
+        ray_address: Ray: an existing cluster (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``);
+            ``None`` starts a local cluster for the run and stops it at the end.
+        ray_num_cpus: Ray: CPUs of the local cluster (default ``num_collectors``).
+        ray_memory_gb: Ray: memory each remote worker asks for.
+    """
+
+    backend: str = "local"
+    num_collectors: int = 1
+    ray_address: Optional[str] = None
+    ray_num_cpus: Optional[int] = None
+    ray_memory_gb: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.backend not in COLLECTOR_BACKENDS:
+            raise ValueError(f"collector.backend must be one of {COLLECTOR_BACKENDS}, got {self.backend!r}")
+        if self.num_collectors < 1:
+            raise ValueError("collector.num_collectors must be at least 1")
+
+
 @dataclass
 class CheckpointConfig:
     """When and what to checkpoint (always at the end of a run as well).
@@ -201,6 +233,7 @@ class TrainConfig:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     train: LoopConfig = field(default_factory=LoopConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
     eval: ValidationConfig = field(default_factory=ValidationConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)

@@ -46,12 +46,13 @@ from velcro_rl.config import (
     validate_train_config,
 )
 from velcro_rl.envs.torchrl_env import EnvConfig
+from velcro_rl.envs.transforms import WORKER_INDEX
 from velcro_rl.metrics import flat_metrics, summarize
 
 log = logging.getLogger("velcro_rl.train")
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-GROUPS = ("env", "agent", "obs", "tau", "logger", "experiment")
+GROUPS = ("env", "agent", "obs", "tau", "logger", "collector", "experiment")
 """Config groups (their selection cannot change on resume)."""
 POLICY_INTERMEDIATES = ("tactile_feature", "q_embedding", "q_memory", "action_value", "chosen_action_value")
 """Entries the Q-network writes during collection that the replay does not need."""
@@ -86,7 +87,8 @@ def group_selections(cfg: DictConfig, choices: dict | None = None) -> dict[str, 
     ``experiment`` cannot be read off a composed config: it is None unless Hydra recorded it.
     """
     derived = {"env": cfg.env.name if isinstance(cfg.env.name, str) else None, "agent": cfg.agent.name,
-               "obs": cfg.env.obs, "tau": cfg.tau, "logger": cfg.logger.backend, "experiment": None}
+               "obs": cfg.env.obs, "tau": cfg.tau, "logger": cfg.logger.backend,
+               "collector": cfg.collector.backend, "experiment": None}
     for key, value in (choices or {}).items():
         if key in derived and key != "tau" and value is not None:
             derived[key] = value
@@ -266,8 +268,8 @@ class Trainer:
         primer = self.qnet.make_primer()
         primers = [primer] if primer is not None else []
         factory = train_factory(self.loader, self.env_cfg.name, self.env_cfg.task_kwargs)
-        if c.train.async_collection:
-            # The env lives in the collector's worker process; the statistics are fixed here first.
+        if c.train.async_collection or c.collector.backend == "ray":
+            # The env lives in the collector's worker process(es); the statistics are fixed here first.
             from velcro_rl.envs.torchrl_env import estimate_normalizer_state
 
             if env_cfg.normalize and norm_state is None:
@@ -275,6 +277,13 @@ class Trainer:
             self.norm_state = norm_state if env_cfg.normalize else None
             self.env = None
             self._env_fn = functools.partial(_worker_env, env_cfg, primers, self.norm_state, factory)
+            # one env per collector worker (collector.num_collectors), each with its own geometry stream
+            self._env_fns = [
+                functools.partial(_worker_env, dataclasses.replace(env_cfg, seed=env_cfg.seed + WORKER_SEED_STRIDE * i),
+                                  primers, self.norm_state, factory,
+                                  worker_index=i if c.collector.backend == "ray" else None)
+                for i in range(int(c.collector.num_collectors))
+            ]
         else:
             self.env = make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
             self.norm_state = normalizer_state(self.env)
@@ -325,11 +334,23 @@ class Trainer:
             init_random_frames=random_left or None,
             exploration_type=ExplorationType.RANDOM,
         )
+        if self.cfg.collector.backend == "ray":
+            return self._make_ray_collector(common)
         if t.async_collection:
-            # One worker process collects the next batch while this process updates the network.
-            return Collector(self._env_fn, self.explore_policy, backend="process", num_collectors=1, sync=False,
-                             **common)
+            # Worker processes (collector.num_collectors, default 1) collect the next batches while this
+            # process updates the network.
+            fns = self._env_fns if len(self._env_fns) > 1 else self._env_fn
+            return Collector(fns, self.explore_policy, backend="process", num_collectors=len(self._env_fns),
+                             sync=False, **common)
         return Collector(self.env, self.explore_policy, device=self.device, **common)
+
+    def _make_ray_collector(self, common: dict):
+        """TorchRL's Ray collector: ``collector.num_collectors`` remote env workers, asynchronous."""
+        from velcro_rl.ray_collection import make_ray_collector
+
+        collector, self._started_ray = make_ray_collector(self._env_fns, self.explore_policy, self.cfg.collector,
+                                                          **common)
+        return collector
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -531,7 +552,11 @@ class Trainer:
             batch = batch.reshape(-1)
         # Trajectory ids restart at 0 with every collector: offset them past the ids already in the
         # replay, so a resumed run never glues its first episode to the last stored one.
-        traj = batch.get(("collector", "traj_ids")) + int(self.counters["traj_offset"])
+        traj = batch.get(("collector", "traj_ids"))
+        worker = batch.get(WORKER_INDEX, None)
+        if worker is not None:  # Ray: every remote collector counts its trajectories from 0
+            traj = traj * int(self.cfg.collector.num_collectors) + worker.reshape(traj.shape)
+        traj = traj + int(self.counters["traj_offset"])
         batch.set(("collector", "traj_ids"), traj)
         self.counters["max_traj_id"] = max(int(self.counters["max_traj_id"]), int(traj.max()))
         # Policy intermediates (features, Q-values) are recomputed by the loss: do not store them.
@@ -715,12 +740,21 @@ class Trainer:
             return True
         return False
 
+    def _stop_ray(self) -> None:
+        """Stop the local Ray cluster this run started (an existing cluster is left running)."""
+        if getattr(self, "_started_ray", False):
+            import ray
+
+            ray.shutdown()
+            self._started_ray = False
+
     def close(self) -> None:
         """Release the collector, env and logger."""
         for closer in (
             lambda: run_control.shutdown_with_timeout(self.collector.shutdown, self._worker_processes()),
             lambda: self.env.close() if self.env is not None and not self.env.is_closed else None,
             lambda: self.logger.close(),
+            self._stop_ray,
         ):
             try:
                 closer()
@@ -728,18 +762,29 @@ class Trainer:
                 pass
 
 
-def _worker_env(env_cfg, primers, norm_state, factory):
-    """Build the training env inside the async collector's worker process.
+WORKER_SEED_STRIDE = 104_729
+"""Env-seed offset between collector workers (a prime far above any restart offset); worker 0 keeps
+the run's own seed, so one worker collects exactly what it did before."""
+
+
+def _worker_env(env_cfg, primers, norm_state, factory, worker_index=None):
+    """Build the training env inside a collector worker process (local or Ray).
 
     The worker asks the kernel to kill it when the training process dies (Linux
-    ``PR_SET_PDEATHSIG``), so a SIGKILLed run leaves no orphan collector spinning.
+    ``PR_SET_PDEATHSIG``), so a SIGKILLed run leaves no orphan collector spinning. ``worker_index``
+    (Ray) adds :class:`~velcro_rl.envs.transforms.WorkerIndex`.
     """
     from velcro_rl.envs.torchrl_env import make_env
 
     torch.set_num_threads(1)
     run_control.ignore_stop_signals()
     _die_with_parent()
-    return make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
+    env = make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
+    if worker_index is not None:
+        from velcro_rl.envs.transforms import WorkerIndex
+
+        env.append_transform(WorkerIndex(worker_index))
+    return env
 
 
 def _die_with_parent() -> None:

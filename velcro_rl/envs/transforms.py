@@ -50,6 +50,8 @@ __all__ = [
     "FORCE_MEASURES",
     "MacroActionTransform",
     "MaskedObservationNorm",
+    "WORKER_INDEX",
+    "WorkerIndex",
     "estimate_norm_stats",
 ]
 
@@ -254,6 +256,40 @@ class MacroActionTransform(Transform):
             else f"displacement_fraction={self.displacement_fraction}, delta={self.delta}"
         )
         return f"{type(self).__name__}(tau={self.tau}, stop_rule={self.stop_rule!r}, {rule})"
+
+
+WORKER_INDEX = "worker_index"
+"""int64 [1]: which collector worker's env produced an entry (Ray collection, see ``WorkerIndex``)."""
+
+
+class WorkerIndex(Transform):
+    """Write a constant ``worker_index`` into every reset and step of one worker's env.
+
+    TorchRL's Ray collector gives each remote collector its own trajectory counter, so two workers
+    both number their episodes 0, 1, 2, ...; with the worker's index beside each entry the learner
+    can make the ids unique before a replay that groups decisions by trajectory glues two workers'
+    episodes together.
+    """
+
+    def __init__(self, index: int, key: str = WORKER_INDEX):
+        super().__init__(in_keys=[], out_keys=[key])
+        self.index, self.key = int(index), key
+
+    def _value(self, device) -> torch.Tensor:
+        return torch.tensor([self.index], dtype=torch.int64, device=device)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        tensordict_reset.set(self.key, self._value(tensordict_reset.device))
+        return tensordict_reset
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set(self.key, self._value(next_tensordict.device))
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.key] = Bounded(low=self.index, high=self.index, shape=(1,), dtype=torch.int64,
+                                             device=observation_spec.device)
+        return observation_spec
 
 
 class MaskedObservationNorm(Transform):

@@ -1,0 +1,64 @@
+"""collector=ray on the real simulator: a local Ray cluster, two remote workers, one training loop."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+pytest.importorskip("ray", reason="collector=ray needs the [ray] extra (scripts/run.sh installs it)")
+
+
+def _raylets() -> int:
+    out = subprocess.run(["pgrep", "-f", "raylet"], capture_output=True, text=True)
+    return len(out.stdout.split())
+
+
+@pytest.mark.timeout(900)
+def test_ray_collector_trains_and_keeps_workers_episodes_apart(tmp_path):
+    before = _raylets()
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
+    proc = subprocess.run(
+        [sys.executable, "-m", "velcro_rl.train", "experiment=smoke", "collector=ray", "collector.num_collectors=2",
+         "logger=csv", "train.total_frames=80", "train.max_minutes=10", "checkpoint.every_frames=0",
+         "train.progress=false", f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=840)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["counters"]["frames"] >= 80 and summary["counters"]["updates"] > 0
+    assert summary["last_eval"]["episodes"] == 2
+    assert _raylets() <= before, "the run left its local Ray cluster running"
+
+    # every stored episode is one worker's episode: one reset at its start, one worker index
+    from velcro_rl.replay import EPISODE_KEY, ReplayConfig, SequenceReplay
+
+    ckpt = sorted((run_dir / "checkpoints").glob("step_*"))[-1]
+    rb = SequenceReplay(ReplayConfig(capacity=2000, slice_len=4, batch_size=16))
+    rb.loads(ckpt / "replay", flush_staged=False)
+    data = rb.buffer[: len(rb)]
+    valid = data["valid"].reshape(-1)
+    episodes = data[EPISODE_KEY][valid]
+    is_init = data["is_init"].reshape(-1)[valid]
+    workers = data["worker_index"].reshape(-1)[valid]
+    assert set(workers.tolist()) == {0, 1}, "both remote workers should have contributed episodes"
+    for e in torch.unique(episodes):
+        rows = episodes == e
+        assert int(is_init[rows].sum()) <= 1 and torch.unique(workers[rows]).numel() == 1
+
+
+def test_worker_index_transform_marks_every_entry():
+    from torchrl.envs import GymEnv, TransformedEnv
+
+    from velcro_rl.envs.transforms import WorkerIndex
+
+    env = TransformedEnv(GymEnv("CartPole-v1"), WorkerIndex(3))
+    data = env.rollout(5)
+    assert (data["worker_index"] == 3).all() and (data["next", "worker_index"] == 3).all()
+    assert env.observation_spec["worker_index"].shape == (1,)
