@@ -27,12 +27,12 @@ def test_ray_collector_trains_and_keeps_workers_episodes_apart(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
     proc = subprocess.run(
         [sys.executable, "-m", "velcro_rl.train", "experiment=smoke", "collector=ray", "collector.num_collectors=2",
-         "logger=csv", "train.total_frames=80", "train.max_minutes=10", "checkpoint.every_frames=0",
+         "logger=csv", "train.total_frames=200", "train.max_minutes=10", "checkpoint.every_frames=0",
          "train.progress=false", f"hydra.run.dir={run_dir}"],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=840)
     assert proc.returncode == 0, proc.stderr[-4000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["counters"]["frames"] >= 80 and summary["counters"]["updates"] > 0
+    assert summary["counters"]["frames"] >= 200 and summary["counters"]["updates"] > 0
     assert summary["last_eval"]["episodes"] == 2
     assert _raylets() <= before, "the run left its local Ray cluster running"
 
@@ -41,7 +41,7 @@ def test_ray_collector_trains_and_keeps_workers_episodes_apart(tmp_path):
 
     ckpt = sorted((run_dir / "checkpoints").glob("step_*"))[-1]
     rb = SequenceReplay(ReplayConfig(capacity=2000, slice_len=4, batch_size=16))
-    rb.loads(ckpt / "replay", flush_staged=False)
+    rb.loads(ckpt / "replay")  # unfinished trajectories written out too
     data = rb.buffer[: len(rb)]
     valid = data["valid"].reshape(-1)
     episodes = data[EPISODE_KEY][valid]
