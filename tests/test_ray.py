@@ -51,6 +51,11 @@ def test_ray_collector_trains_and_keeps_workers_episodes_apart(tmp_path):
     for e in torch.unique(episodes):
         rows = episodes == e
         assert int(is_init[rows].sum()) <= 1 and torch.unique(workers[rows]).numel() == 1
+    # trajectory ids are unique across workers (both count from 0 remotely), so no two workers'
+    # unfinished episodes can ever be staged under one id
+    traj = data["collector", "traj_ids"].reshape(-1)[valid]
+    for tid in torch.unique(traj):
+        assert torch.unique(workers[traj == tid]).numel() == 1, f"trajectory id {int(tid)} used by two workers"
 
 
 def test_worker_index_transform_marks_every_entry():
