@@ -58,6 +58,35 @@ def test_ray_collector_trains_and_keeps_workers_episodes_apart(tmp_path):
         assert torch.unique(workers[traj == tid]).numel() == 1, f"trajectory id {int(tid)} used by two workers"
 
 
+@pytest.mark.timeout(600)
+def test_ray_collector_joins_an_existing_cluster_by_address(tmp_path):
+    """collector.ray_address: the run joins a cluster started with ``ray start`` and leaves it running."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ray_bin = str(Path(sys.executable).parent / "ray")
+    env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
+    start = subprocess.run([ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+                            "--disable-usage-stats"], env=env, capture_output=True, text=True, timeout=180)
+    assert start.returncode == 0, start.stderr[-2000:]
+    try:
+        run_dir = tmp_path / "run"
+        proc = subprocess.run(
+            [sys.executable, "-m", "velcro_rl.train", "experiment=smoke", "collector=ray",
+             f"collector.ray_address=127.0.0.1:{port}", "logger=csv", "train.total_frames=60",
+             "checkpoint.every_frames=0", "train.progress=false", f"hydra.run.dir={run_dir}"],
+            cwd=ROOT, env=env, capture_output=True, text=True, timeout=420)
+        assert proc.returncode == 0, proc.stderr[-4000:]
+        assert json.loads((run_dir / "summary.json").read_text())["counters"]["frames"] >= 60
+        status = subprocess.run([ray_bin, "status", f"--address=127.0.0.1:{port}"], env=env, capture_output=True,
+                                text=True, timeout=120)
+        assert status.returncode == 0, "the run stopped a cluster it did not start"
+    finally:
+        subprocess.run([ray_bin, "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+
 def test_worker_index_transform_marks_every_entry():
     from torchrl.envs import GymEnv, TransformedEnv
 
