@@ -149,7 +149,8 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     files = sorted(root.glob("run-*.wandb")) or sorted(root.glob("wandb/offline-run-*/run-*.wandb"))
     if not files:
         raise FileNotFoundError(f"no offline W&B run under {root}")
-    history, summary, metrics, run = [], {}, {}, {}
+    history, summary, metrics = [], {}, {}
+    run: dict[str, Any] = {"tags": [], "group": "", "job_type": ""}
     for raw in _wandb_records(files[-1]):
         record = wandb_internal_pb2.Record()
         record.ParseFromString(raw)
@@ -164,8 +165,7 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
             metrics[m.name or m.glob_name] = m.step_metric or None
         elif kind == "run":
             run = {"tags": list(record.run.tags), "group": record.run.run_group, "job_type": record.run.job_type}
-    return {"history": history, "summary": summary, "metrics": metrics, **{"tags": [], "group": "", "job_type": "",
-                                                                             **run}}
+    return {"history": history, "summary": summary, "metrics": metrics, **run}
 
 
 class MetricLogger:

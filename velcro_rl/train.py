@@ -276,7 +276,6 @@ class Trainer:
                 norm_state = estimate_normalizer_state(env_cfg, factory)
             self.norm_state = norm_state if env_cfg.normalize else None
             self.env = None
-            self._env_fn = functools.partial(_worker_env, env_cfg, primers, self.norm_state, factory)
             # one env per collector worker (collector.num_collectors), each with its own geometry stream
             self._env_fns = [
                 functools.partial(_worker_env, dataclasses.replace(env_cfg, seed=env_cfg.seed + WORKER_SEED_STRIDE * i),
@@ -339,7 +338,7 @@ class Trainer:
         if t.async_collection:
             # Worker processes (collector.num_collectors, default 1) collect the next batches while this
             # process updates the network.
-            fns = self._env_fns if len(self._env_fns) > 1 else self._env_fn
+            fns = self._env_fns if len(self._env_fns) > 1 else self._env_fns[0]
             return Collector(fns, self.explore_policy, backend="process", num_collectors=len(self._env_fns),
                              sync=False, **common)
         return Collector(self.env, self.explore_policy, device=self.device, **common)
