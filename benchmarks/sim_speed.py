@@ -13,11 +13,12 @@ For each test case (its fixed test geometries, in order, one env for all of them
   when an episode ends (random pulls often lose the hold early). An episode's last action is excluded
   (a lost hold stops the move early, so it is cheaper than a full one; counted in
   ``terminal_actions_excluded``); median and p90 over actions, and the median of the per-repeat medians;
-* ``episode_measured_s``: the median wall time of the episodes that ended within the timed actions
-  (reset plus every action; with ``--policy geom_greedy`` these are whole peels);
-* ``episode_s``: the cost of a full 200-action episode, computed explicitly as
-  ``reset_s + max_actions * median action_ms`` (a random policy rarely survives 200 actions, so this is
-  the estimate, not a measured episode);
+* ``episode_measured_s``: the median wall time of the episodes that ended within the timed actions,
+  timed from the reset to the last step (with ``--policy geom_greedy`` these are whole peels; a random
+  policy loses the hold within a few actions), their median length ``episode_measured_actions`` and the
+  slowest (``episode_measured_max_s``). The episode target is judged on these measured episodes;
+* ``episode_s_computed``: for comparison only, what a full ``max_actions`` episode would cost,
+  ``reset_s + max_actions * median action_ms`` (an estimate: a random policy rarely survives 200 actions);
 * ``mj_step_us``: ``mujoco.mj_step(model, data)`` alone, on a copy of a holding state (reset, then one
   +z primitive; the strip coupling force frozen), median per call; and with noslip off as a diagnostic;
 * ``mujoco_steps_per_action`` and ``strip_solves_per_action``: counted in one instrumented pass (the
@@ -29,7 +30,7 @@ Wall times on a shared, loaded machine overstate the cost; ``action_cpu_ms`` / `
 ``mj_step_cpu_us`` give the process CPU time of the same calls (the episode's reset scaled by the
 actions' CPU/wall ratio), and the 1-minute load average is recorded.
 
-Targets (printed next to the figures): <= 20 ms per action (aim 5 ms), <= 4 s per 200-action episode.
+Targets (printed next to the figures): <= 20 ms per action (aim 5 ms), <= 4 s for the slowest measured episode.
 The LAST stdout line is one JSON object.
 
 Usage::
@@ -104,13 +105,13 @@ def measure_case(case: int, args) -> dict:
     else:
         def choose(timestep):
             return int(rng.integers(6))
-    episode_walls, episode_start = [], None
+    episode_walls, episode_lengths, episode_start, episode_actions = [], [], None, 0
 
     repeat_medians, all_actions, resets, episodes, terminal, cpu_actions = [], [], [], 0, [], []
     for _ in range(args.repeats):
         actions = []
         t0 = time.perf_counter()
-        episode_start = t0
+        episode_start, episode_actions = t0, 0
         ts = env.reset()
         resets.append(time.perf_counter() - t0)
         episodes += 1
@@ -121,6 +122,7 @@ def measure_case(case: int, args) -> dict:
             ts = env.step(a)
             elapsed = time.perf_counter() - t0
             cpu = time.process_time() - c0
+            episode_actions += 1
             if not ts.last():
                 actions.append(elapsed)  # full-length actions only (a lost hold cuts the move short)
                 cpu_actions.append(cpu)
@@ -128,6 +130,8 @@ def measure_case(case: int, args) -> dict:
                 terminal.append(elapsed)
             if ts.last():
                 episode_walls.append(time.perf_counter() - episode_start)  # reset + every action, measured
+                episode_lengths.append(episode_actions)
+                episode_actions = 0
                 t0 = time.perf_counter()
                 episode_start = t0
                 ts = env.reset()
@@ -241,10 +245,12 @@ def measure_case(case: int, args) -> dict:
         "actions_measured": len(all_actions),
         "terminal_actions_excluded": len(terminal),
         "episodes_started": episodes,
-        "episode_s": reset_s + params.max_actions * action_ms / 1000,
-        "episode_s_formula": f"reset_s + {params.max_actions} * action_ms",
+        "episode_s_computed": reset_s + params.max_actions * action_ms / 1000,
+        "episode_s_computed_formula": f"reset_s + {params.max_actions} * action_ms",
         "episodes_measured": len(episode_walls),
         "episode_measured_s": _median(episode_walls),
+        "episode_measured_max_s": max(episode_walls) if episode_walls else None,
+        "episode_measured_actions": _median(episode_lengths),
         "max_actions": params.max_actions,
         "mj_step_us": 1e6 * float(np.median(step_times)),
         "mujoco_steps_per_action": counts["mj"] / n_act if original_mj is not None else params.steps_per_action,
@@ -263,7 +269,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cases", default="1,2,3")
-    p.add_argument("--actions", type=int, default=100, help="timed actions per repeat [100]")
+    p.add_argument("--actions", type=int, default=None, help="timed actions per repeat [100; 3 with --quick]")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--load-repeats", type=int, default=3)
     p.add_argument("--instrumented-actions", type=int, default=40)
@@ -279,8 +285,10 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.quick:
         args.cases = "1"
-        args.actions, args.repeats, args.load_repeats = 3, 1, 1
+        args.actions = 3 if args.actions is None else args.actions
+        args.repeats, args.load_repeats = 1, 1
         args.instrumented_actions, args.mj_steps, args.mj_repeats = 2, 20, 2
+    args.actions = 100 if args.actions is None else args.actions
     args.cases = [int(c) for c in args.cases.split(",") if c.strip()]
     return args
 
@@ -298,7 +306,8 @@ def main(argv=None) -> dict:
         results[f"case{case}"] = measure_case(case, args)
         r = results[f"case{case}"]
         ok_a = "OK" if r["action_ms"] <= TARGET_ACTION_MS else "MISS"
-        ok_e = "OK" if r["episode_s"] <= TARGET_EPISODE_S else "MISS"
+        slowest = r["episode_measured_max_s"]
+        ok_e = "no episode ended" if slowest is None else ("OK" if slowest <= TARGET_EPISODE_S else "MISS")
         print(f"\n== case {case}")
         print(f"  load()                 {1000 * r['load_s']:8.1f} ms")
         print(f"  reset (geometry+grasp) {1000 * r['reset_s']:8.1f} ms")
@@ -306,10 +315,12 @@ def main(argv=None) -> dict:
               f"target <= {TARGET_ACTION_MS:g} ms, aim {AIM_ACTION_MS:g} ms: {ok_a}")
         print(f"  per action, CPU time   {r['action_cpu_ms']:8.2f} ms  (process CPU time: what the action costs "
               f"without the other processes sharing the core; 200-action episode {r['episode_cpu_s']:.2f} s)")
-        print(f"  per {r['max_actions']}-action episode {r['episode_s']:8.2f} s   ({r['episode_s_formula']})   "
-              f"target <= {TARGET_EPISODE_S:g} s: {ok_e}")
         if r["episode_measured_s"] is not None:
-            print(f"  measured episodes      {r['episode_measured_s']:8.2f} s   (median of {r['episodes_measured']})")
+            print(f"  measured episodes      {r['episode_measured_s']:8.2f} s   (median of {r['episodes_measured']}, "
+                  f"{r['episode_measured_actions']:.0f} actions; slowest {slowest:.2f} s)   "
+                  f"target <= {TARGET_EPISODE_S:g} s: {ok_e}")
+        print(f"  computed, not measured {r['episode_s_computed']:8.2f} s   ({r['episode_s_computed_formula']}: a full "
+              f"{r['max_actions']}-action episode at the median action cost)")
         print(f"  mj_step alone          {r['mj_step_us']:8.1f} us   (CPU {r['mj_step_cpu_us']:.1f} us; nv {r['nv']}, "
               f"dt {1000 * r['timestep_s']:.3f} ms)")
         if r["mj_step_cpu_us_noslip_off"] is not None:

@@ -49,15 +49,21 @@ def test_fidelity_quick(tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_sim_speed_quick():
-    result = _run("sim_speed.py")
+@pytest.mark.parametrize("policy", ["random", "geom_greedy"])
+def test_sim_speed_quick_times_whole_episodes(policy):
+    """With a 4-action time limit and 10 timed actions, episodes end inside the timed span, so the
+    benchmark must report measured episodes (reset to last step), not the computed estimate."""
+    result = _run("sim_speed.py", "--policy", policy, "--actions", "10", "--max-actions", "4")
     assert result["benchmark"] == "sim_speed"
     case = result["cases"]["case1"]
-    for key in ("load_s", "reset_s", "action_ms", "episode_s", "mj_step_us", "mujoco_steps_per_action",
+    for key in ("load_s", "reset_s", "action_ms", "episode_s_computed", "mj_step_us", "mujoco_steps_per_action",
                 "strip_solves_per_action", "strip_solve_ms"):
         assert key in case, key
     assert case["action_ms"] > 0 and case["mj_step_us"] > 0
-    assert case["episode_s"] >= case["max_actions"] * case["action_ms"] / 1000
+    assert case["max_actions"] == 4 and case["episodes_measured"] >= 2
+    assert 1 <= case["episode_measured_actions"] <= 4
+    # a measured episode holds its reset and at least one full-cost action
+    assert case["episode_measured_max_s"] >= case["episode_measured_s"] > case["reset_s"]
 
 
 @pytest.mark.timeout(60)

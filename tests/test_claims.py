@@ -89,6 +89,22 @@ def test_primitive_moves_the_gripper_by_delta_along_its_axis(action):
     assert np.linalg.norm(moved - (moved @ direction) * direction) < 0.002, moved
 
 
+@pytest.mark.parametrize("action", [1, 4, 5])
+def test_loaded_primitive_moves_along_its_axis_and_falls_short(action):
+    """-x and +z pull against the attached strip and -z presses the tab into the surface: the position
+    servo yields, so the move stays on its axis but falls short of delta (measured on the flat strip:
+    9.9, 12.8 and 7.8 mm of 15)."""
+    env = load(Geometry("flat"), seed=0)
+    env.reset()
+    before = env.physics.gripper_pose()[:3].copy()
+    env.step(action)
+    moved = env.physics.gripper_pose()[:3] - before
+    direction = np.asarray(spec.ACTION_DIRECTIONS[action])
+    delta = TaskParams().delta
+    assert 0.4 * delta <= moved @ direction <= 0.95 * delta, moved
+    assert np.linalg.norm(moved - (moved @ direction) * direction) < 0.003, moved
+
+
 def _run(args, timeout=200, **env_extra):
     env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline", HYDRA_FULL_ERROR="1", **env_extra)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
@@ -127,3 +143,17 @@ def test_console_scripts(script, args, code, text):
     out = _run([str(exe), *args], timeout=120)
     assert out.returncode == code, out.stderr[-2000:]
     assert text in out.stdout + out.stderr
+
+
+def test_console_scripts_evaluate_and_report_on_the_real_simulator(tmp_path):
+    """velcro-evaluate runs GeomGreedy on a real test geometry and velcro-report turns its JSON into
+    Table I."""
+    result = tmp_path / "eval" / "geom_greedy_case1.json"
+    out = _run([str(BIN / "velcro-evaluate"), "agent=geom_greedy", "case=1", "episodes=1", "progress=false",
+                f"output={result}", f"hydra.run.dir={tmp_path / 'run'}"])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads(result.read_text())["summary"]["eta"] == 1.0
+    out = _run([str(BIN / "velcro-report"), str(result.parent), "--out", str(tmp_path / "report")])
+    assert out.returncode == 0, out.stderr[-3000:]
+    table = (tmp_path / "report" / "table1.md").read_text()
+    assert "| Geom-greedy (full obs.) | 100 % (100 %) |" in table, table

@@ -37,3 +37,19 @@ def test_macro_action_transform_accepts_vector_observations():
     k = int(out["macro_steps"])
     assert k == 3  # every step moves the state by more than 1e-6: the action is repeated tau times
     assert out["tactile_mask"].sum() == k and env.observation_spec["observation"].shape == (3, 4)
+
+
+def test_render_frames_example_draws_every_kind_of_geometry_under_egl(tmp_path):
+    """examples/render_frames.py (the README's figure) under MUJOCO_GL=egl beside TorchRL: every
+    geometry shows peeled strip nodes after a few GeomGreedy moves."""
+    import os
+
+    out = tmp_path / "frames.png"
+    env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "examples/render_frames.py", "--moves", "15", "--out", str(out)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["MUJOCO_GL"] == "egl" and out.stat().st_size > 0
+    for name, row in result["geometries"].items():
+        assert row["peeled_fraction"] > 0 and row["peeled_px"] > 20, (name, row)

@@ -12,7 +12,9 @@ import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-pytest.importorskip("ray", reason="collector=ray needs the [ray] extra (scripts/run.sh installs it)")
+# Imported, not importorskip'ed: scripts/run.sh installs the [ray] extra, so a broken Ray install fails the
+# suite instead of silently skipping the README's Ray claims.
+import ray  # noqa: E402,F401
 
 
 def _raylets() -> int:

@@ -305,3 +305,29 @@ def test_sigkill_and_resume_with_non_default_groups_on_the_real_simulator(tmp_pa
                               f"hydra.run.dir={tmp_path / 'refused'}"],
                              cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=240)
     assert refused.returncode != 0 and "started with env=case3" in refused.stderr + refused.stdout
+
+
+class _DeadProcess:
+    pid, exitcode = 4242, -9
+
+    @staticmethod
+    def is_alive() -> bool:
+        return False
+
+
+def test_torchrl_noticing_a_dead_worker_first_still_gives_the_watchdog_failure():
+    """TorchRL's iterator raises its own RuntimeError when it sees a dead worker before the watcher's
+    next poll (seen in benchmarks/clean_stop.py under load): the run must still get CollectorFailure,
+    which it turns into a final checkpoint and exit 1, not a traceback."""
+    from velcro_rl.run_control import CollectorFailure, CollectorWatchdog
+
+    watchdog = CollectorWatchdog(lambda: [_DeadProcess()], poll_s=3600.0)  # the watcher never polls
+    with watchdog:
+        with pytest.raises(CollectorFailure, match="exited with code -9"):
+            with watchdog.waiting("waiting for a batch"):
+                raise RuntimeError("At least one process failed: worker 0 (exit code -9).")
+    alive = CollectorWatchdog(lambda: [], poll_s=3600.0)  # no dead worker: other errors pass through
+    with alive:
+        with pytest.raises(ZeroDivisionError):
+            with alive.waiting("waiting for a batch"):
+                raise ZeroDivisionError

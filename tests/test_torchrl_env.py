@@ -1,7 +1,7 @@
 """Tests of the TorchRL velcro env factory and transforms (velcro_rl.envs.torchrl_env / transforms).
 
-Run against the fake dm_control env in tests/fake_velcro.py, and against ``velcro_rl.envs.load`` once it
-exists (skipped before that).
+Run against the fake dm_control env in tests/fake_velcro.py (fast unit tests) and against the real
+simulator, ``velcro_rl.envs.load`` (imported at module level, so a broken simulator fails, never skips).
 """
 
 from __future__ import annotations

@@ -181,6 +181,17 @@ class CollectorWatchdog:
         self._wait_since = time.monotonic()
         try:
             yield
+        except CollectorFailure:
+            raise
+        except Exception as err:
+            # TorchRL notices a dead worker itself, sometimes before the watcher's next poll, and raises
+            # its own RuntimeError ("At least one process failed"): the same failure, so the run still
+            # stops with a checkpoint and the watchdog's message.
+            reason = self.failure or self.check()
+            if reason is None:
+                raise
+            self.failure = reason
+            raise CollectorFailure(reason) from err
         finally:
             self._wait_since = None
             self._waits += 1
