@@ -69,3 +69,24 @@ def test_evaluation_key(agent, obs, tau, key):
     if obs:
         r.update(obs=obs, tau=tau)
     assert rep.evaluation_key(r) == (key, tau)
+
+
+def test_readme_block_is_generated_from_the_report(tmp_path):
+    """--readme rewrites only the marked block: Table I and the figure links, relative to the README."""
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n\n{rep.README_BEGIN}\nstale table\n{rep.README_END}\n\nafter\n")
+    files = [TOUCH / f"multistep_{obs}_case2_95min.json" for obs in ("full", "no_force")]
+    proc = subprocess.run([sys.executable, "-m", "velcro_rl.report", *map(str, files), "--out",
+                           str(tmp_path / "docs" / "report"), "--readme", str(readme)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = readme.read_text()
+    assert text.startswith("# title\n\nbefore\n\n") and text.endswith("\n\nafter\n") and "stale table" not in text
+    table = (tmp_path / "docs" / "report" / "table1.md").read_text().rstrip("\n")
+    assert table in text and "](docs/report/fig5.png)" in text
+    (tmp_path / "plain.md").write_text("no markers\n")
+    proc = subprocess.run([sys.executable, "-m", "velcro_rl.report", *map(str, files), "--out",
+                           str(tmp_path / "r2"), "--readme", str(tmp_path / "plain.md")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "velcro-report:begin" in proc.stderr
+    assert (tmp_path / "plain.md").read_text() == "no markers\n"
