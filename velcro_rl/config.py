@@ -28,7 +28,7 @@ from velcro_rl.objectives import DQNConfig
 from velcro_rl.replay import ReplayConfig
 
 LEARNED_AGENTS = ("multistep", "singlestep", "reactive")
-BASELINE_AGENTS = ("geom_greedy", "open_loop")
+BASELINE_AGENTS = ("geom_greedy", "open_loop", "tactile_greedy")
 OPTIMIZERS = ("rmsprop", "adam", "sgd")
 
 
@@ -244,11 +244,12 @@ class EvaluateConfig:
     """The evaluation application (``python -m velcro_rl.evaluate``).
 
     Give either ``checkpoint=<run dir or checkpoint dir>`` (a learned agent; its saved env and
-    agent config are used) or ``agent=geom_greedy|open_loop`` (a scripted baseline on the raw
+    agent config are used) or ``agent=geom_greedy|open_loop|tactile_greedy`` (a baseline on the raw
     dm_control env built from ``env``).
 
     Attributes:
-        checkpoint: run directory / checkpoint of a trained agent.
+        checkpoint: run directory / checkpoint of a trained agent; with ``agent=tactile_greedy`` the
+            boundary estimator file (default: the shipped ``pretrained/tactile_estimator.pt``).
         case: test case (1, 2 or 3): ``velcro_rl.envs.test_set(case)``.
         episodes: evaluate the first N geometries of the set (``None``: all).
         workers: parallel worker processes.

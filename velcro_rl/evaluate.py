@@ -79,6 +79,7 @@ def _baseline_chunk(payload: dict) -> list[dict]:
         first_index=payload["first_index"],
         progress=payload.get("progress", False),
         videos=payload.get("videos"),
+        estimator=payload.get("estimator"),
     )
     return [r.to_dict() for r in results]
 
@@ -156,14 +157,23 @@ def evaluate_baseline(
     task_kwargs: dict | None = None,
     progress: bool = False,
     videos: dict | None = None,
+    estimator: str | None = None,
 ) -> list[EpisodeResult]:
-    """Episodes of a scripted baseline (``geom_greedy`` / ``open_loop``) on the raw dm_control env.
+    """Episodes of a baseline (``geom_greedy`` / ``open_loop`` / ``tactile_greedy``) on the raw
+    dm_control env.
 
-    ``videos``: ``{episode index: (mp4 path, title)}`` to record."""
+    ``videos``: ``{episode index: (mp4 path, title)}`` to record. ``estimator``: tactile-greedy's
+    boundary estimator file (None: the shipped one)."""
     if agent not in BASELINE_AGENTS:
         raise ValueError(f"agent must be one of {BASELINE_AGENTS}, got {agent!r}")
+    if agent == "tactile_greedy":  # fail here, not in every worker, on a missing or wrong file
+        from velcro_rl.baselines.estimator import load_estimator
+        from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
+
+        estimator = str(Path(estimator) if estimator else DEFAULT_ESTIMATOR)
+        load_estimator(estimator)
     base = {"agent": agent, "env_factory": env_factory, "seed": int(seed), "task_kwargs": dict(task_kwargs or {}),
-            "videos": dict(videos or {})}
+            "videos": dict(videos or {}), "estimator": estimator}
     return _run_chunks(_baseline_chunk, base, geometries, workers, progress)
 
 
@@ -194,15 +204,19 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
     cfg = OmegaConf.merge(OmegaConf.structured(EvaluateConfig), cfg)
     if not cfg.checkpoint and (cfg.agent is None or cfg.agent.name not in BASELINE_AGENTS):
         raise ValueError(
-            "give checkpoint=<run dir> (a trained agent) or agent=geom_greedy|open_loop (a scripted baseline)"
+            "give checkpoint=<run dir> (a trained agent) or agent=geom_greedy|open_loop|tactile_greedy (a baseline)"
         )
+    baseline = cfg.agent is not None and cfg.agent.name in BASELINE_AGENTS
+    if baseline and cfg.checkpoint and cfg.agent.name != "tactile_greedy":
+        raise ValueError(f"agent={cfg.agent.name} takes no checkpoint (checkpoint= is a trained agent's run, or "
+                         f"tactile_greedy's estimator file): drop one of the two")
     if cfg.episodes is not None and int(cfg.episodes) < 1:
         raise ValueError("episodes must be >= 1 (or null for the whole set)")
     if int(cfg.video) < 0:
         raise ValueError("video must be >= 0 (the number of episodes to record)")
     geometries = test_geometries(cfg.case, cfg.episodes)
     t0 = time.monotonic()
-    if cfg.checkpoint:
+    if cfg.checkpoint and not baseline:
         from velcro_rl.checkpoint import latest_checkpoint
 
         ckpt = latest_checkpoint(cfg.checkpoint)
@@ -219,9 +233,13 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
         results = evaluate_baseline(
             name, geometries, workers=cfg.workers, seed=cfg.seed, env_factory=cfg.env_factory,
             task_kwargs=OmegaConf.to_container(cfg.env.task_kwargs, resolve=True), progress=cfg.progress,
-            videos=videos,
+            videos=videos, estimator=cfg.checkpoint,
         )
         info = {"agent": name}
+        if name == "tactile_greedy":
+            from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
+
+            info["estimator"] = str(cfg.checkpoint or DEFAULT_ESTIMATOR)
         default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_case{cfg.case}.json"
     seconds = time.monotonic() - t0
     summary = summarize(results)

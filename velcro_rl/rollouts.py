@@ -8,6 +8,7 @@ processes, so results are reproducible and comparable across runs.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -126,20 +127,29 @@ def run_qnet_episodes(
     return results
 
 
-def make_baseline(name: str, seed: int):
-    """A scripted baseline policy (``geom_greedy`` or ``open_loop``) for one episode."""
+def make_baseline(name: str, seed: int, estimator: str | None = None):
+    """A baseline policy (``geom_greedy``, ``open_loop`` or ``tactile_greedy``) for one episode;
+    ``estimator``: tactile-greedy's boundary estimator file (None: the shipped one)."""
     from velcro_rl import baselines
 
     if name == "geom_greedy":
-        cls = baselines.GeomGreedy
-    elif name == "open_loop":
-        cls = baselines.OpenLoop
-    else:
-        raise ValueError(f"unknown baseline {name!r}: expected geom_greedy or open_loop")
-    try:
-        return cls(seed=seed)
-    except TypeError:
-        return cls()
+        return baselines.GeomGreedy()
+    if name == "open_loop":
+        return baselines.OpenLoop(seed=seed)
+    if name == "tactile_greedy":
+        from velcro_rl.baselines.tactile_greedy import TactileGreedy
+
+        return TactileGreedy(_cached_estimator(estimator))
+    raise ValueError(f"unknown baseline {name!r}: expected geom_greedy, open_loop or tactile_greedy")
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_estimator(path: str | None):
+    """One load per worker process and file (the policy keeps its own recurrent state)."""
+    from velcro_rl.baselines.estimator import load_estimator
+    from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
+
+    return load_estimator(path or DEFAULT_ESTIMATOR)[0]
 
 
 def run_baseline_episodes(
@@ -151,8 +161,9 @@ def run_baseline_episodes(
     first_index: int = 0,
     progress: bool = False,
     videos: dict | None = None,
+    estimator: str | None = None,
 ) -> list[EpisodeResult]:
-    """Episodes of a scripted baseline on the raw dm_control env (episode ``j``: seed ``seed + j``).
+    """Episodes of a baseline on the raw dm_control env (episode ``j``: seed ``seed + j``).
 
     ``videos``: ``{episode index: (mp4 path, title)}`` of episodes to record (:mod:`velcro_rl.video`).
     """
@@ -169,7 +180,7 @@ def run_baseline_episodes(
     for j, geometry in enumerate(geometries):
         episode_seed = int(seed) + int(first_index) + j
         env = loader(geometry, seed=episode_seed, **kwargs)
-        policy = make_baseline(name, episode_seed)
+        policy = make_baseline(name, episode_seed, estimator)
         if hasattr(policy, "reset"):
             policy.reset()
         ts = env.reset()
