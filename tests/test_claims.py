@@ -74,26 +74,19 @@ def test_default_time_limit_truncates_at_200_actions():
     assert ts.discount == 1.0  # truncation, not termination
 
 
-@pytest.mark.parametrize("action", [0, 2, 3])
-def test_primitive_moves_the_gripper_by_delta_along_its_axis(action):
-    """A primitive moves the gripper by delta (1.5 cm) along its world axis and nowhere else, when the
-    move does not load the strip (toward the attached part, sideways). Moves that pull against it fall
-    short as the position servo yields (measured on this strip: -x 9.9 mm, +z 12.8 mm)."""
-    env = load(Geometry("flat"), seed=0)
-    env.reset()
-    before = env.physics.gripper_pose()[:3].copy()
-    env.step(action)
-    moved = env.physics.gripper_pose()[:3] - before
-    direction = np.asarray(spec.ACTION_DIRECTIONS[action])
-    assert moved @ direction == pytest.approx(TaskParams().delta, rel=0.1), moved
-    assert np.linalg.norm(moved - (moved @ direction) * direction) < 0.002, moved
+# (action, shortest and longest move along its axis as a share of delta, largest off-axis move in m)
+PRIMITIVE_MOVES = [
+    (0, 0.9, 1.1, 0.002), (2, 0.9, 1.1, 0.002), (3, 0.9, 1.1, 0.002),  # free moves: the full delta
+    (1, 0.4, 0.95, 0.003), (4, 0.4, 0.95, 0.003), (5, 0.4, 0.95, 0.003),  # loaded moves fall short
+]
 
 
-@pytest.mark.parametrize("action", [1, 4, 5])
-def test_loaded_primitive_moves_along_its_axis_and_falls_short(action):
-    """-x and +z pull against the attached strip and -z presses the tab into the surface: the position
-    servo yields, so the move stays on its axis but falls short of delta (measured on the flat strip:
-    9.9, 12.8 and 7.8 mm of 15)."""
+@pytest.mark.parametrize("action,shortest,longest,off_axis", PRIMITIVE_MOVES)
+def test_primitive_moves_the_gripper_along_its_axis(action, shortest, longest, off_axis):
+    """A primitive moves the gripper along its world axis and nowhere else. Moves that do not load the
+    strip (+x toward the attached part, sideways) go the whole delta (1.5 cm); -x and +z pull against
+    the attached strip and -z presses the tab into the surface, so the position servo yields and
+    they fall short (measured on the flat strip: 9.9, 12.8 and 7.8 mm)."""
     env = load(Geometry("flat"), seed=0)
     env.reset()
     before = env.physics.gripper_pose()[:3].copy()
@@ -101,8 +94,8 @@ def test_loaded_primitive_moves_along_its_axis_and_falls_short(action):
     moved = env.physics.gripper_pose()[:3] - before
     direction = np.asarray(spec.ACTION_DIRECTIONS[action])
     delta = TaskParams().delta
-    assert 0.4 * delta <= moved @ direction <= 0.95 * delta, moved
-    assert np.linalg.norm(moved - (moved @ direction) * direction) < 0.003, moved
+    assert shortest * delta <= moved @ direction <= longest * delta, moved
+    assert np.linalg.norm(moved - (moved @ direction) * direction) < off_axis, moved
 
 
 def _run(args, timeout=200, **env_extra):
