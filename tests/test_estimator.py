@@ -103,6 +103,7 @@ def _run(args, timeout=400):
 def test_app_trains_an_estimator_and_evaluate_runs_tactile_greedy_on_it(tmp_path):
     run_dir = tmp_path / "est"
     out = _run(["-m", "velcro_rl.baselines.train_estimator", "kind=tactile", "data.episodes=4", "data.workers=2",
+                "data.max_actions=20",
                 "fit.epochs=2", "progress=false", f"hydra.run.dir={run_dir}"])
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())

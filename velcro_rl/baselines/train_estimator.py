@@ -38,14 +38,15 @@ KINDS = ("tactile", "vision")
 @dataclass
 class DataConfig:
     """Exploration data: ``episodes`` on ``env`` (seeds ``seed + i``), ``max_random`` the largest
-    per-episode share of random moves, ``workers`` collector processes; ``load`` reuses a saved
-    dataset instead."""
+    per-episode share of random moves, ``workers`` collector processes, ``max_actions`` the episode
+    length (None: the task's 200); ``load`` reuses a saved dataset instead."""
 
     episodes: int = 1000
     env: str = "train"
     seed: int = 10_000
     max_random: float = 0.5
     workers: int = 2
+    max_actions: Optional[int] = None
     load: Optional[str] = None
 
 
@@ -141,7 +142,9 @@ def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
     else:
         dataset = data_lib.collect_dataset(cfg.data.episodes, env=cfg.data.env, seed=cfg.data.seed,
                                            max_random=cfg.data.max_random, workers=cfg.data.workers,
-                                           progress=cfg.progress)
+                                           progress=cfg.progress,
+                                           task_kwargs=({} if cfg.data.max_actions is None
+                                                        else {"max_actions": int(cfg.data.max_actions)}))
         dataset_path = data_lib.save_dataset(dataset, run_dir / "dataset.pt")
     collect_s = time.monotonic() - t0
     train, held_out = data_lib.split(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
