@@ -104,6 +104,13 @@ def main(argv=None) -> dict:
     ap.add_argument("overrides", nargs="*", help="train overrides (after --)")
     args = ap.parse_args(argv)
 
+    # Stop early on SIGINT and SIGTERM alike (a background job starts with SIGINT ignored): the run is
+    # then stopped with SIGINT, so it writes its final checkpoint, and the samples so far are reported.
+    def _stop(signum, frame):
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _stop)
     run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="velcro-soak-"))
     cmd = [sys.executable, "-m", "velcro_rl.train", "logger=csv", "train.progress=false",
            f"train.total_frames={args.frames}", f"train.max_minutes={args.minutes + 5}",
@@ -128,6 +135,9 @@ def main(argv=None) -> dict:
             if minutes >= args.minutes or sample["decisions"] >= args.frames:
                 break
             time.sleep(args.interval)
+    except KeyboardInterrupt:
+        print("interrupted: stopping the run (it writes its final checkpoint); the samples so far are kept",
+              flush=True)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
