@@ -127,3 +127,15 @@ def test_app_refuses_vision_and_geom_greedy_with_a_checkpoint(tmp_path):
     out = _run(["-m", "velcro_rl.evaluate", "agent=geom_greedy", f"checkpoint={tmp_path}", "case=1", "episodes=1",
                 f"hydra.run.dir={tmp_path}"])
     assert out.returncode != 0 and "takes no checkpoint" in out.stderr
+
+
+def test_the_shipped_estimator_loads_and_says_how_it_was_made():
+    """pretrained/tactile_estimator.pt is what `evaluate agent=tactile_greedy` uses by default."""
+    from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
+
+    model, meta = load_estimator(DEFAULT_ESTIMATOR)
+    assert meta["kind"] == "tactile" and meta["episodes"] == 1000 and "train_estimator" in meta["command"]
+    assert meta["held_out_errors"]["position_cm_median"] < 5.0  # the README's figure (3.2 cm)
+    policy = TactileGreedy()  # the default file
+    ts = load("case1", seed=0, max_actions=3).reset()
+    assert 0 <= policy(ts) < spec.NUM_ACTIONS
