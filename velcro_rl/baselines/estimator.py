@@ -18,7 +18,6 @@ needs.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -80,17 +79,24 @@ class BoundaryEstimator(nn.Module):
         return path
 
 
-def load_estimator(path: str | Path) -> tuple[BoundaryEstimator, dict]:
-    """A saved :class:`BoundaryEstimator` (eval mode) and its metadata; a clear error for anything else."""
+def read_format_file(path: str | Path, fmt: str, what: str) -> dict:
+    """A ``torch.save``'d dict whose ``"format"`` is ``fmt``; clear errors for a missing file, an
+    unreadable (truncated, not torch) one, or another kind of file. ``what`` names it in the errors."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"boundary estimator file {str(path)!r} does not exist")
+        raise FileNotFoundError(f"{what} file {str(path)!r} does not exist")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # truncated or not a torch file
-        raise ValueError(f"boundary estimator file {str(path)!r} cannot be read: {err}") from err
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise ValueError(f"{str(path)!r} is not a boundary estimator (format {FORMAT!r})")
+        raise ValueError(f"{what} file {str(path)!r} cannot be read: {err}") from err
+    if not isinstance(blob, dict) or blob.get("format") != fmt:
+        raise ValueError(f"{str(path)!r} is not a {what} (format {fmt!r})")
+    return blob
+
+
+def load_estimator(path: str | Path) -> tuple[BoundaryEstimator, dict]:
+    """A saved :class:`BoundaryEstimator` (eval mode) and its metadata; a clear error for anything else."""
+    blob = read_format_file(path, FORMAT, "boundary estimator")
     model = BoundaryEstimator(hidden=blob["hidden"])
     model.load_state_dict(blob["state_dict"])
     model.eval()
@@ -127,9 +133,3 @@ def boundary_errors(model: BoundaryEstimator, batch: dict) -> dict:
         out[f"{name}_mean"] = float(values.mean())
     out["moves"] = int(mask.sum())
     return out
-
-
-def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two 3-vectors in degrees."""
-    c = float(np.dot(a, b) / max(1e-12, np.linalg.norm(a) * np.linalg.norm(b)))
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))

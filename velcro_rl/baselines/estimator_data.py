@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from velcro_rl.baselines.estimator import FEATURES, step_features
+from velcro_rl.baselines.estimator import FEATURES, read_format_file, step_features
 from velcro_rl.envs import spec
 from velcro_rl.rollouts import geometry_to_dict
 
@@ -149,16 +149,7 @@ def save_dataset(data: dict, path: str | Path) -> Path:
 
 def load_dataset(path: str | Path) -> dict:
     """A dataset saved by :func:`save_dataset`; a clear error for anything else."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise ValueError(f"dataset {str(path)!r} cannot be read: {err}") from err
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{str(path)!r} is not a boundary dataset (format {FORMAT!r})")
-    return data
+    return read_format_file(path, FORMAT, "boundary dataset")
 
 
 def split(data: dict, held_out: float, seed: int = 0) -> tuple[dict, dict]:
