@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from velcro_rl.modules import QNetConfig, build_q_network
-from velcro_rl.objectives import DQNConfig, SequenceDQNLoss, make_loss, td_target
+from velcro_rl.objectives import DQNConfig, SequenceDQNLoss, make_loss, n_step_td_target, td_target
 
 torch.set_num_threads(1)
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater:UserWarning")
@@ -390,3 +390,39 @@ def test_flat_batches_are_rejected():
     loss = SequenceDQNLoss(linear_q(torch.eye(6)))
     with pytest.raises(ValueError, match=r"\[B, T\]"):
         loss(hand_batch().reshape(-1))
+
+
+def test_n_step_targets_by_hand():
+    """hand_batch with gamma 0.5 and 2-step targets (V(s) = max s: identity online and target)."""
+    loss = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, n_step=2)
+    td = hand_batch()
+    loss(td)
+    expected = torch.tensor(
+        [
+            # r0 + 0.5 r1 + 0.5 * 0.25 V(s2); r1 + 0.25 r2, and the terminal cuts the bootstrap
+            [1 + 0.5 * 2 + 0.125 * 3, 2 + 0.25 * 3, 3.0],
+            # the truncated last step still bootstraps: -1 + 0.25 * 8
+            [0.5 + 0.5 * 0 + 0.25 * 1, 0 + 0.5 * -1 + 0.125 * 8, -1 + 0.25 * 8],
+            # the row's last real step bootstraps from its own next obs; padding adds nothing
+            [1 + 0.5 * 1 + 0.5 * 0.0625 * 6, 1 + 0.0625 * 6, 0.0],
+        ]
+    ).unsqueeze(-1)
+    torch.testing.assert_close(td["td_target"] * td["valid"], expected)
+
+
+def test_one_step_of_n_step_targets_is_the_td_target():
+    g = torch.Generator().manual_seed(0)
+    reward, value = torch.randn(4, 5, 1, generator=g), torch.randn(4, 5, 1, generator=g)
+    k = torch.randint(1, 4, (4, 5, 1), generator=g)
+    term = torch.zeros(4, 5, 1, dtype=torch.bool)
+    term[1, 2] = True
+    valid = torch.ones(4, 5, dtype=torch.bool)
+    torch.testing.assert_close(n_step_td_target(reward, term, k, value, valid, 0.9, 1),
+                               td_target(reward, term, k, value, 0.9))
+    # a long horizon sums every reward up to the end of the row (or its terminal)
+    long = n_step_td_target(reward, term, k, value, valid, 0.9, 10)
+    d = 0.9 ** k.float()
+    by_hand = reward[1, 0] + d[1, 0] * reward[1, 1] + d[1, 0] * d[1, 1] * reward[1, 2]
+    torch.testing.assert_close(long[1, 0], by_hand)
+    with pytest.raises(ValueError, match="n_step"):
+        DQNConfig(n_step=0)

@@ -26,6 +26,9 @@ class DQNConfig:
         clipped_double_q: the authors' variant, two independently initialised online networks (each with
             its own target) trained on the same target ``r + gamma^k min_i Q_i'(s', a_i*)``.
         loss: ``"huber"`` (smooth L1) or ``"l2"`` (squared error).
+        n_step: decisions of one sampled slice summed before bootstrapping (1 = one-step TD). A
+            1-step target moves a reward back one decision per target copy: with ``hard_period`` 250
+            and ~10k updates an hour, ~40 decisions, short of an 80-decision peel.
     """
 
     gamma: float = 0.96
@@ -36,6 +39,7 @@ class DQNConfig:
     burn_in: int = 0
     clipped_double_q: bool = False
     loss: str = "huber"
+    n_step: int = 1
 
     def __post_init__(self) -> None:
         if self.target_update not in TARGET_UPDATES:
@@ -46,5 +50,7 @@ class DQNConfig:
             raise ValueError("DQNConfig.gamma must be in (0, 1]")
         if not 0.0 < self.soft_tau <= 1.0:
             raise ValueError("DQNConfig.soft_tau must be in (0, 1]")
+        if not isinstance(self.n_step, int) or isinstance(self.n_step, bool) or self.n_step < 1:
+            raise ValueError(f"DQNConfig.n_step must be a positive integer, got {self.n_step!r}")
         if self.hard_period < 1 or self.burn_in < 0:
             raise ValueError("DQNConfig: hard_period must be >= 1 and burn_in >= 0")

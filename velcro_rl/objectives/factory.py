@@ -39,5 +39,6 @@ def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None) -> tuple[Seq
         burn_in=cfg.burn_in,
         clipped_double_q=cfg.clipped_double_q,
         loss_function=cfg.loss,
+        n_step=cfg.n_step,
     )
     return loss, make_target_updater(loss, cfg)

@@ -14,7 +14,7 @@ from torchrl.modules import GRUModule, LSTMModule
 from torchrl.objectives import LossModule
 
 from velcro_rl.modules.layers import reset_parameters
-from velcro_rl.objectives.targets import td_target
+from velcro_rl.objectives.targets import n_step_td_target
 
 VALID = "valid"
 """Replay key: bool ``[B, T, 1]``, False on padding steps (see ``velcro_rl.replay``)."""
@@ -51,7 +51,8 @@ class SequenceDQNLoss(LossModule):
       step's ``("next", obs)``, so the final value is bootstrapped from the true next observation.
     * TD target ``r + gamma**k (1 - terminated) Q_target(s', a*)`` with ``k = ("next", "macro_steps")``
       (1 if absent), ``a* = argmax Q_online(s')`` (double DQN) or ``argmax Q_target(s')``.
-      Truncation does not cut bootstrapping.
+      Truncation does not cut bootstrapping. With ``n_step > 1`` the rewards of up to ``n_step``
+      decisions of the same row are summed (discounted by their own ``gamma**k``) before bootstrapping.
     * ``burn_in`` (recurrent nets only): in rows that start mid-episode, the first ``burn_in`` steps
       only warm up the stored (possibly stale) state: no loss, no gradient (R2D2). Rows that start an
       episode (``is_init`` at step 0) have an exact initial state and are trained on every step, so
@@ -76,6 +77,7 @@ class SequenceDQNLoss(LossModule):
         gamma: discount per primitive.
         double_dqn, burn_in, clipped_double_q: see :class:`~velcro_rl.objectives.DQNConfig`.
         loss_function: ``"huber"`` or ``"l2"``.
+        n_step: decisions summed before bootstrapping, inside the slice (``n_step_td_target``).
         value_network2: second network for ``clipped_double_q`` (default: a re-initialised deep copy).
     """
 
@@ -110,6 +112,7 @@ class SequenceDQNLoss(LossModule):
         clipped_double_q: bool = False,
         loss_function: str = "huber",
         value_network2: TensorDictModule | None = None,
+        n_step: int = 1,
     ):
         super().__init__()
         if loss_function not in ("huber", "l2"):
@@ -120,6 +123,9 @@ class SequenceDQNLoss(LossModule):
         self.burn_in = int(burn_in)
         self.clipped_double_q = clipped_double_q
         self.loss_function = loss_function
+        if int(n_step) < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step}")
+        self.n_step = int(n_step)
         self.register_buffer("gamma", torch.tensor(float(gamma)))
         self.convert_to_functional(value_network, "value_network", create_target_params=True)
         self._networks = ["value_network"]
@@ -225,7 +231,7 @@ class SequenceDQNLoss(LossModule):
             a_star = selector.argmax(-1, keepdim=True)
             next_values.append(q_tgt[:, 1:].gather(-1, a_star))
         next_value = torch.stack(next_values, 0).min(0).values
-        target = td_target(reward, terminated, macro, next_value, self.gamma).detach()
+        target = n_step_td_target(reward, terminated, macro, next_value, valid, self.gamma, self.n_step).detach()
 
         mask = valid.clone()
         if self._burn_in:

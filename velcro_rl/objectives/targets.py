@@ -26,3 +26,49 @@ def td_target(
     discount = macro_step_discount(gamma, macro_steps).to(reward.dtype)
     not_term = (~terminated.bool()).to(reward.dtype)
     return reward + discount * not_term * next_value
+
+
+def n_step_td_target(
+    reward: torch.Tensor,
+    terminated: torch.Tensor,
+    macro_steps: torch.Tensor,
+    next_value: torch.Tensor,
+    valid: torch.Tensor,
+    gamma: float | torch.Tensor,
+    n_step: int,
+) -> torch.Tensor:
+    """n-step TD targets along the rows of a ``[B, T, 1]`` slice.
+
+    For step ``t`` with ``m = min(n_step, valid steps left in the row from t)``::
+
+        G_t = sum_{j<m} D_j r_{t+j} + D_m V(s_{t+m}),   D_j = prod_{i<j} gamma**k_{t+i} (1 - terminated_{t+i})
+
+    so a termination cuts every later term, and a row's last valid step (or a truncation there)
+    bootstraps from its own next value, as :func:`td_target` does. ``next_value[:, t]`` is
+    ``V(s_{t+1})``; ``valid`` ``[B, T]`` or ``[B, T, 1]`` bool. ``n_step=1`` equals :func:`td_target`.
+    Uncorrected for off-policy actions (as in Rainbow and R2D2): it trades that bias for
+    propagating a reward ``n_step`` decisions back per target-network copy instead of one.
+    """
+    if n_step < 1:
+        raise ValueError(f"n_step must be >= 1, got {n_step}")
+    valid = valid.reshape(reward.shape).bool()
+    discount = macro_step_discount(gamma, macro_steps).to(reward.dtype) * (~terminated.bool()).to(reward.dtype)
+    T = reward.shape[1]
+
+    def ahead(x: torch.Tensor, j: int, fill) -> torch.Tensor:
+        """``x[:, t + j]`` at position ``t`` (``fill`` past the row's end)."""
+        if j == 0:
+            return x
+        pad = torch.full_like(x[:, :j], fill)
+        return torch.cat([x[:, j:], pad], dim=1)[:, :T]
+
+    total = torch.zeros_like(reward)
+    bootstrap = torch.zeros_like(reward)
+    product = torch.ones_like(reward)
+    include = torch.ones_like(valid)
+    for j in range(int(n_step)):
+        include = include & ahead(valid, j, False)
+        total = total + torch.where(include, product * ahead(reward, j, 0.0), 0.0)
+        product = torch.where(include, product * ahead(discount, j, 0.0), product)
+        bootstrap = torch.where(include, product * ahead(next_value, j, 0.0), bootstrap)
+    return total + bootstrap
