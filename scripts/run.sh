@@ -16,12 +16,12 @@ fi
 "$PYTHON" -c 'import sys; assert sys.version_info >= (3, 11), f"velcro-rl needs Python >= 3.11, found {sys.version}"'
 
 VENV=.venv
-STAMP="$VENV/.installed-$(sha1sum pyproject.toml | cut -c1-12)"
+STAMP="$VENV/.installed-$(cat pyproject.toml scripts/run.sh | sha1sum | cut -c1-12)"
 if [ ! -f "$STAMP" ]; then
   echo "[velcro-rl] setting up $VENV (first run: a few minutes)" >&2
   [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip
-  "$VENV/bin/python" -m pip install --quiet -e '.[dev,ray]'
+  "$VENV/bin/python" -m pip install --quiet -e '.[dev,ray,vision]'
   rm -f "$VENV"/.installed-*
   touch "$STAMP"
 fi

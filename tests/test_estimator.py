@@ -121,9 +121,7 @@ def test_app_trains_an_estimator_and_evaluate_runs_tactile_greedy_on_it(tmp_path
     assert report["summary"]["episodes"] == 1 and 1 <= report["episodes"][0]["finish_time"] <= 10
 
 
-def test_app_refuses_vision_and_geom_greedy_with_a_checkpoint(tmp_path):
-    out = _run(["-m", "velcro_rl.baselines.train_estimator", "kind=vision", f"hydra.run.dir={tmp_path}"])
-    assert out.returncode != 0 and "kind=vision" in out.stderr and "not implemented" in out.stderr
+def test_evaluate_refuses_geom_greedy_with_a_checkpoint(tmp_path):
     out = _run(["-m", "velcro_rl.evaluate", "agent=geom_greedy", f"checkpoint={tmp_path}", "case=1", "episodes=1",
                 f"hydra.run.dir={tmp_path}"])
     assert out.returncode != 0 and "takes no checkpoint" in out.stderr

@@ -28,7 +28,9 @@ from velcro_rl.objectives import DQNConfig
 from velcro_rl.replay import ReplayConfig
 
 LEARNED_AGENTS = ("multistep", "singlestep", "reactive")
-BASELINE_AGENTS = ("geom_greedy", "open_loop", "tactile_greedy")
+BASELINE_AGENTS = ("geom_greedy", "open_loop", "tactile_greedy", "vision_greedy")
+ESTIMATOR_AGENTS = ("tactile_greedy", "vision_greedy")
+"""Baselines whose ``checkpoint=`` is an estimator file (default: the shipped one under ``pretrained/``)."""
 OPTIMIZERS = ("rmsprop", "adam", "sgd")
 
 
@@ -244,12 +246,13 @@ class EvaluateConfig:
     """The evaluation application (``python -m velcro_rl.evaluate``).
 
     Give either ``checkpoint=<run dir or checkpoint dir>`` (a learned agent; its saved env and
-    agent config are used) or ``agent=geom_greedy|open_loop|tactile_greedy`` (a baseline on the raw
+    agent config are used) or ``agent=geom_greedy|open_loop|tactile_greedy|vision_greedy`` (a baseline on the raw
     dm_control env built from ``env``).
 
     Attributes:
-        checkpoint: run directory / checkpoint of a trained agent; with ``agent=tactile_greedy`` the
-            boundary estimator file (default: the shipped ``pretrained/tactile_estimator.pt``).
+        checkpoint: run directory / checkpoint of a trained agent; with ``agent=tactile_greedy`` or
+            ``agent=vision_greedy`` the estimator file (default: the shipped
+            ``pretrained/tactile_estimator.pt`` / ``pretrained/vision_estimator.pt``).
         case: test case (1, 2 or 3): ``velcro_rl.envs.test_set(case)``.
         episodes: evaluate the first N geometries of the set (``None``: all).
         workers: parallel worker processes.

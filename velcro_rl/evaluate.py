@@ -30,7 +30,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from velcro_rl.config import BASELINE_AGENTS, EvaluateConfig, to_dataclass
+from velcro_rl.config import BASELINE_AGENTS, ESTIMATOR_AGENTS, EvaluateConfig, to_dataclass
 from velcro_rl.envs.torchrl_env import EnvConfig
 from velcro_rl.metrics import EpisodeResult, summarize
 
@@ -159,22 +159,32 @@ def evaluate_baseline(
     videos: dict | None = None,
     estimator: str | None = None,
 ) -> list[EpisodeResult]:
-    """Episodes of a baseline (``geom_greedy`` / ``open_loop`` / ``tactile_greedy``) on the raw
-    dm_control env.
+    """Episodes of a baseline (``geom_greedy`` / ``open_loop`` / ``tactile_greedy`` / ``vision_greedy``)
+    on the raw dm_control env.
 
-    ``videos``: ``{episode index: (mp4 path, title)}`` to record. ``estimator``: tactile-greedy's
-    boundary estimator file (None: the shipped one)."""
+    ``videos``: ``{episode index: (mp4 path, title)}`` to record. ``estimator``: the estimator file
+    of tactile- or vision-greedy (None: the shipped one)."""
     if agent not in BASELINE_AGENTS:
         raise ValueError(f"agent must be one of {BASELINE_AGENTS}, got {agent!r}")
-    if agent == "tactile_greedy":  # fail here, not in every worker, on a missing or wrong file
-        from velcro_rl.baselines.estimator import load_estimator
-        from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
-
-        estimator = str(Path(estimator) if estimator else DEFAULT_ESTIMATOR)
-        load_estimator(estimator)
+    if agent in ESTIMATOR_AGENTS:  # fail here, not in every worker, on a missing or wrong file
+        estimator = str(estimator_file(agent, estimator))
     base = {"agent": agent, "env_factory": env_factory, "seed": int(seed), "task_kwargs": dict(task_kwargs or {}),
             "videos": dict(videos or {}), "estimator": estimator}
     return _run_chunks(_baseline_chunk, base, geometries, workers, progress)
+
+
+def estimator_file(agent: str, path: str | None) -> Path:
+    """The estimator file that ``agent`` (tactile- or vision-greedy) would use, checked by loading it:
+    ``path``, or the shipped one."""
+    if agent == "tactile_greedy":
+        from velcro_rl.baselines.estimator import load_estimator as load
+        from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR as default
+    else:
+        from velcro_rl.baselines.vision import load_vision_estimator as load
+        from velcro_rl.baselines.vision_greedy import DEFAULT_VISION_ESTIMATOR as default
+    file = Path(path) if path else default
+    load(file)
+    return file
 
 
 def test_geometries(case: int, episodes: int | None = None) -> list:
@@ -204,12 +214,13 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
     cfg = OmegaConf.merge(OmegaConf.structured(EvaluateConfig), cfg)
     if not cfg.checkpoint and (cfg.agent is None or cfg.agent.name not in BASELINE_AGENTS):
         raise ValueError(
-            "give checkpoint=<run dir> (a trained agent) or agent=geom_greedy|open_loop|tactile_greedy (a baseline)"
+            "give checkpoint=<run dir> (a trained agent) or agent=geom_greedy|open_loop|tactile_greedy|vision_greedy "
+            "(a baseline)"
         )
     baseline = cfg.agent is not None and cfg.agent.name in BASELINE_AGENTS
-    if baseline and cfg.checkpoint and cfg.agent.name != "tactile_greedy":
+    if baseline and cfg.checkpoint and cfg.agent.name not in ESTIMATOR_AGENTS:
         raise ValueError(f"agent={cfg.agent.name} takes no checkpoint (checkpoint= is a trained agent's run, or "
-                         f"tactile_greedy's estimator file): drop one of the two")
+                         f"the estimator file of tactile_greedy or vision_greedy): drop one of the two")
     if cfg.episodes is not None and int(cfg.episodes) < 1:
         raise ValueError("episodes must be >= 1 (or null for the whole set)")
     if int(cfg.video) < 0:
@@ -236,10 +247,8 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
             videos=videos, estimator=cfg.checkpoint,
         )
         info = {"agent": name}
-        if name == "tactile_greedy":
-            from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
-
-            info["estimator"] = str(cfg.checkpoint or DEFAULT_ESTIMATOR)
+        if name in ESTIMATOR_AGENTS:
+            info["estimator"] = str(estimator_file(name, cfg.checkpoint))
         default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_case{cfg.case}.json"
     seconds = time.monotonic() - t0
     summary = summarize(results)

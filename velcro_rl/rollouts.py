@@ -128,8 +128,8 @@ def run_qnet_episodes(
 
 
 def make_baseline(name: str, seed: int, estimator: str | None = None):
-    """A baseline policy (``geom_greedy``, ``open_loop`` or ``tactile_greedy``) for one episode;
-    ``estimator``: tactile-greedy's boundary estimator file (None: the shipped one)."""
+    """A baseline policy (``geom_greedy``, ``open_loop``, ``tactile_greedy`` or ``vision_greedy``) for
+    one episode; ``estimator``: the estimator file of tactile- or vision-greedy (None: the shipped one)."""
     from velcro_rl import baselines
 
     if name == "geom_greedy":
@@ -140,7 +140,11 @@ def make_baseline(name: str, seed: int, estimator: str | None = None):
         from velcro_rl.baselines.tactile_greedy import TactileGreedy
 
         return TactileGreedy(_cached_estimator(estimator))
-    raise ValueError(f"unknown baseline {name!r}: expected geom_greedy, open_loop or tactile_greedy")
+    if name == "vision_greedy":
+        from velcro_rl.baselines.vision_greedy import VisionGreedy
+
+        return VisionGreedy(_cached_vision_estimator(estimator))
+    raise ValueError(f"unknown baseline {name!r}: expected geom_greedy, open_loop, tactile_greedy or vision_greedy")
 
 
 @functools.lru_cache(maxsize=4)
@@ -150,6 +154,15 @@ def _cached_estimator(path: str | None):
     from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
 
     return load_estimator(path or DEFAULT_ESTIMATOR)[0]
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_vision_estimator(path: str | None):
+    """One load per worker process and file."""
+    from velcro_rl.baselines.vision import load_vision_estimator
+    from velcro_rl.baselines.vision_greedy import DEFAULT_VISION_ESTIMATOR
+
+    return load_vision_estimator(path or DEFAULT_VISION_ESTIMATOR)[0]
 
 
 def run_baseline_episodes(
@@ -175,6 +188,8 @@ def run_baseline_episodes(
                                                           len(geometries)))
     if name == "geom_greedy":
         kwargs.setdefault("privileged", True)
+    if name == "vision_greedy":  # the camera its estimator was trained on
+        kwargs.setdefault("camera_size", _cached_vision_estimator(estimator).image_size)
     results = []
     bar = _bar(len(geometries), name, progress)
     for j, geometry in enumerate(geometries):

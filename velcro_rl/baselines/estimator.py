@@ -119,16 +119,23 @@ def boundary_loss(prediction, target_offset_cm, target_normal, target_direction,
 def boundary_errors(model: BoundaryEstimator, batch: dict) -> dict:
     """Held-out errors over the valid moves of ``batch`` (see :mod:`velcro_rl.baselines.estimator_data`):
     boundary position (cm) and normal / direction angles (degrees), median and mean."""
-    (offset, normal, direction), _ = model(batch["features"])
-    mask = batch["mask"]
-    pos = (offset - batch["offset_cm"]).norm(dim=-1)[mask]
+    prediction, _ = model(batch["features"])
+    return prediction_errors(prediction, batch["offset_cm"], batch["normal"], batch["direction"], batch["mask"])
+
+
+def prediction_errors(prediction, target_point_cm, target_normal, target_direction, mask) -> dict:
+    """Position error (cm) and normal / direction angle errors (degrees) of a boundary prediction
+    ``(point_cm, normal, direction)`` over the entries where ``mask`` holds: median and mean."""
+    point, normal, direction = prediction
+    mask = mask.bool()
+    pos = (point - target_point_cm).norm(dim=-1)[mask]
 
     def angle(a, b):
         return torch.rad2deg(torch.arccos((a * b).sum(-1).clamp(-1.0, 1.0)))[mask]
 
     out = {}
-    for name, values in (("position_cm", pos), ("normal_deg", angle(normal, batch["normal"])),
-                         ("direction_deg", angle(direction, batch["direction"]))):
+    for name, values in (("position_cm", pos), ("normal_deg", angle(normal, target_normal)),
+                         ("direction_deg", angle(direction, target_direction))):
         out[f"{name}_median"] = float(values.median())
         out[f"{name}_mean"] = float(values.mean())
     out["moves"] = int(mask.sum())

@@ -49,54 +49,67 @@ def _labels(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return 100.0 * (point - grasp), normal, direction
 
 
-def collect_episode(env, episode_seed: int, max_random: float) -> dict:
-    """One labelled exploration episode on ``env`` (a privileged velcro env, reset here)."""
+def exploration_steps(env, episode_seed: int, max_random: float):
+    """Runs one exploration episode on ``env`` (a privileged velcro env, reset here): GeomGreedy with
+    each move replaced, with probability ``p_random`` (drawn per episode from ``[0, max_random]``),
+    by a uniformly random primitive. Yields ``(timestep, previous_action, p_random)`` at the reset
+    (``previous_action`` None) and after every move."""
     from velcro_rl.baselines import GeomGreedy
 
     rng = np.random.default_rng(episode_seed)
     p_random = float(rng.uniform(0.0, max_random))
     greedy = GeomGreedy()
-    ts = env.reset()
-    features, offsets, normals, directions = [], [], [], []
-    action = None
+    ts, action = env.reset(), None
     while True:
+        yield ts, action, p_random
+        if ts.last():
+            return
+        greedy_action = greedy(ts)  # called every move so its flap-length tracking stays current
+        action = int(rng.integers(spec.NUM_ACTIONS)) if rng.random() < p_random else int(greedy_action)
+        ts = env.step(action)
+
+
+def collect_episode(env, episode_seed: int, max_random: float) -> dict:
+    """One labelled exploration episode on ``env`` (a privileged velcro env, reset here)."""
+    features, offsets, normals, directions = [], [], [], []
+    p_random = 0.0
+    for ts, action, p_random in exploration_steps(env, episode_seed, max_random):
         obs = ts.observation
         features.append(step_features(obs[spec.TACTILE], obs[spec.POSITION], action))
         offset, normal, direction = _labels(obs)
         offsets.append(offset), normals.append(normal), directions.append(direction)
-        if ts.last():
-            break
-        greedy_action = greedy(ts)  # called every move so its flap-length tracking stays current
-        action = int(rng.integers(spec.NUM_ACTIONS)) if rng.random() < p_random else int(greedy_action)
-        ts = env.step(action)
     return {"features": np.stack(features), "offset_cm": np.stack(offsets), "normal": np.stack(normals),
             "direction": np.stack(directions), "p_random": p_random,
             "geometry": geometry_to_dict(env.task.geometry), "outcome": env.task.outcome.name}
 
 
 def _collect_chunk(payload: dict) -> list[dict]:
-    """Worker body: episodes ``payload["indices"]`` (episode ``i`` uses seed ``seed + i``)."""
+    """Worker body: episodes ``payload["indices"]`` (episode ``i`` uses seed ``seed + i``) of
+    ``payload["episode_fn"](env, episode_seed, max_random, **payload["episode_kwargs"])``."""
     torch.set_num_threads(1)
     from velcro_rl.envs import load
 
     out = []
     for i in payload["indices"]:
         env = load(payload["env"], seed=payload["seed"] + i, privileged=True, **payload["task_kwargs"])
-        out.append(collect_episode(env, payload["seed"] + i, payload["max_random"]))
+        out.append(payload["episode_fn"](env, payload["seed"] + i, payload["max_random"], **payload["episode_kwargs"]))
         env.close()
     return out
 
 
-def collect_dataset(episodes: int, env: str = "train", seed: int = 0, max_random: float = 0.5,
-                    workers: int = 1, progress: bool = True, task_kwargs: dict | None = None) -> dict:
-    """``episodes`` labelled episodes (see the module docstring), collected by ``workers`` processes."""
+def collect_rows(episode_fn, episodes: int, env: str = "train", seed: int = 0, max_random: float = 0.5,
+                 workers: int = 1, progress: bool = True, task_kwargs: dict | None = None,
+                 episode_kwargs: dict | None = None) -> list[dict]:
+    """``[episode_fn(env, seed + i, max_random, **episode_kwargs) for i in range(episodes)]`` on fresh
+    privileged envs, in ``workers`` processes (a module-level ``episode_fn``), in episode order."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     if not 0.0 <= max_random <= 1.0:
         raise ValueError(f"max_random must lie in [0, 1], got {max_random!r}")
     chunk = 5
     payloads = [{"indices": list(range(i, min(i + chunk, episodes))), "env": env, "seed": int(seed),
-                 "max_random": float(max_random), "task_kwargs": dict(task_kwargs or {})}
+                 "max_random": float(max_random), "task_kwargs": dict(task_kwargs or {}),
+                 "episode_fn": episode_fn, "episode_kwargs": dict(episode_kwargs or {})}
                 for i in range(0, episodes, chunk)]
     bar = None
     if progress:
@@ -117,7 +130,14 @@ def collect_dataset(episodes: int, env: str = "train", seed: int = 0, max_random
                     bar.update(len(chunk_out))
     if bar is not None:
         bar.close()
-    rows = [row for k in sorted(results) for row in results[k]]
+    return [row for k in sorted(results) for row in results[k]]
+
+
+def collect_dataset(episodes: int, env: str = "train", seed: int = 0, max_random: float = 0.5,
+                    workers: int = 1, progress: bool = True, task_kwargs: dict | None = None) -> dict:
+    """``episodes`` labelled episodes (see the module docstring), collected by ``workers`` processes."""
+    rows = collect_rows(collect_episode, episodes, env=env, seed=seed, max_random=max_random, workers=workers,
+                        progress=progress, task_kwargs=task_kwargs)
     return pack(rows, {"env": env, "seed": int(seed), "max_random": float(max_random), "episodes": int(episodes),
                        "task_kwargs": dict(task_kwargs or {})})
 

@@ -10,8 +10,11 @@ made), and ``summary.json`` with the held-out errors (boundary position in cm, n
 in degrees). ``evaluate agent=tactile_greedy checkpoint=<run dir>/estimator.pt`` then runs the
 baseline on it.
 
-``kind=vision`` (the paper's vision-greedy, a ResNet-18 on RGB-D) is not implemented: it needs
-torchvision, which is not among this project's dependencies yet; the app says so and stops.
+``kind=vision`` (the paper's vision-greedy) does the same with camera frames of the exploration
+episodes (format in :mod:`velcro_rl.baselines.vision_data`, ``data.image_size`` pixels, a frame kept
+after each move with probability ``data.image_rate``) and a ResNet-18 on RGB-D
+(:mod:`velcro_rl.baselines.vision`); ``evaluate agent=vision_greedy checkpoint=<run dir>/estimator.pt``
+runs it. It needs torchvision (the ``vision`` extra, which ``scripts/run.sh`` installs).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from velcro_rl.baselines import estimator_data as data_lib
-from velcro_rl.baselines.estimator import BoundaryEstimator, boundary_errors, boundary_loss
+from velcro_rl.baselines.estimator import BoundaryEstimator, boundary_errors, boundary_loss, prediction_errors
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 KINDS = ("tactile", "vision")
@@ -39,7 +42,9 @@ KINDS = ("tactile", "vision")
 class DataConfig:
     """Exploration data: ``episodes`` on ``env`` (seeds ``seed + i``), ``max_random`` the largest
     per-episode share of random moves, ``workers`` collector processes, ``max_actions`` the episode
-    length (None: the task's 200); ``load`` reuses a saved dataset instead."""
+    length (None: the task's 200); ``load`` reuses a saved dataset instead. ``kind=vision`` only:
+    ``image_size`` the camera frames' side (pixels), ``image_rate`` the chance that the frame after a
+    move is kept (0.04: about 4.4 frames per episode, the paper's 4532 from 1000)."""
 
     episodes: int = 1000
     env: str = "train"
@@ -48,20 +53,24 @@ class DataConfig:
     workers: int = 2
     max_actions: Optional[int] = None
     load: Optional[str] = None
+    image_size: int = 96
+    image_rate: float = 0.04
 
 
 @dataclass
 class FitConfig:
-    """Supervised fit: Adam, whole episodes as sequences, ``held_out`` share of the episodes kept
-    for the errors."""
+    """Supervised fit: Adam (tactile: whole episodes as sequences; vision: single frames),
+    ``held_out`` share of the episodes kept for the errors; ``epochs`` None = 40 (tactile) or 15
+    (vision); ``threads`` torch's CPU threads for the fit."""
 
-    epochs: int = 40
+    epochs: Optional[int] = None
     batch_size: int = 32
     lr: float = 1e-3
     hidden: int = 128
     held_out: float = 0.1
     seed: int = 0
     max_grad_norm: float = 5.0
+    threads: int = 1
 
 
 @dataclass
@@ -77,6 +86,22 @@ class EstimatorAppConfig:
 
 
 ConfigStore.instance().store(name="estimator_schema", node=EstimatorAppConfig)
+DEFAULT_EPOCHS = {"tactile": 40, "vision": 15}
+
+
+def _epochs(cfg: FitConfig, progress: bool, kind: str):
+    epochs = range(int(cfg.epochs if cfg.epochs is not None else DEFAULT_EPOCHS[kind]))
+    if progress:
+        from tqdm.auto import tqdm
+
+        epochs = tqdm(epochs, desc="fitting", unit="epoch", dynamic_ncols=True)
+    return epochs
+
+
+def _show(epochs, row: dict) -> None:
+    if hasattr(epochs, "set_postfix"):
+        epochs.set_postfix(loss=f"{row['train_loss']:.3g}",
+                           pos_cm=f"{row.get('held_out_position_cm_median', float('nan')):.2f}")
 
 
 def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig, progress: bool = False,
@@ -93,11 +118,7 @@ def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig, progress: 
     n = int(train["features"].shape[0])
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
-    epochs = range(int(cfg.epochs))
-    if progress:
-        from tqdm.auto import tqdm
-
-        epochs = tqdm(epochs, desc="fitting", unit="epoch", dynamic_ncols=True)
+    epochs = _epochs(cfg, progress, "tactile")
     for epoch in epochs:
         model.train()
         order = torch.randperm(n, generator=gen)
@@ -118,48 +139,98 @@ def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig, progress: 
             model.eval()
             row.update({f"held_out_{k}": v for k, v in boundary_errors(model, held_out).items()})
         history.append(row)
-        if progress and hasattr(epochs, "set_postfix"):
-            epochs.set_postfix(loss=f"{row['train_loss']:.3g}",
-                               pos_cm=f"{row.get('held_out_position_cm_median', float('nan')):.2f}")
+        _show(epochs, row)
     model.eval()
     return model, {"history": history}
+
+
+def fit_vision_estimator(train: dict, held_out: dict | None, cfg: FitConfig, image_size: int,
+                         progress: bool = False) -> tuple:
+    """Fit a :class:`~velcro_rl.baselines.vision.VisionEstimator` on ``train`` (split layout of
+    :func:`~velcro_rl.baselines.vision_data.split_images`); returns it and the loss history with the
+    held-out errors."""
+    from velcro_rl.baselines.vision import VisionEstimator
+    from velcro_rl.baselines.vision_data import images
+
+    torch.manual_seed(cfg.seed)
+    n = int(train["rgb"].shape[0])
+    sample = images(train, torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed))[:512])
+    mean, std = sample.mean((0, 2, 3)), sample.std((0, 2, 3)).clamp_min(1e-3)
+    model = VisionEstimator(image_size=image_size, mean=mean, std=std)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    history = []
+    epochs = _epochs(cfg, progress, "vision")
+    for epoch in epochs:
+        model.train()
+        order = torch.randperm(n, generator=gen)
+        total, batches = 0.0, 0
+        for i in range(0, n, int(cfg.batch_size)):
+            idx = order[i:i + int(cfg.batch_size)]
+            if len(idx) < 2:  # batch normalisation needs two
+                continue
+            loss = boundary_loss(model(images(train, idx)), train["point_cm"][idx], train["normal"][idx],
+                                 train["direction"][idx], torch.ones(len(idx), dtype=torch.bool))
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+            opt.step()
+            total, batches = total + loss.item(), batches + 1
+        row = {"epoch": epoch + 1, "train_loss": total / max(1, batches)}
+        if held_out is not None and held_out["rgb"].shape[0] > 0:
+            row.update({f"held_out_{k}": v for k, v in vision_errors(model, held_out).items()})
+        history.append(row)
+        _show(epochs, row)
+    model.eval()
+    return model, {"history": history}
+
+
+@torch.no_grad()
+def vision_errors(model, batch: dict, chunk: int = 128) -> dict:
+    """Held-out errors of a vision estimator over the images of ``batch`` (see :func:`prediction_errors`)."""
+    from velcro_rl.baselines.vision_data import images
+
+    model.eval()
+    parts = [model(images(batch, slice(i, i + chunk))) for i in range(0, int(batch["rgb"].shape[0]), chunk)]
+    prediction = tuple(torch.cat([p[j] for p in parts]) for j in range(3))
+    return prediction_errors(prediction, batch["point_cm"], batch["normal"], batch["direction"],
+                             torch.ones(len(batch["point_cm"]), dtype=torch.bool))
 
 
 def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
     """Collect (or load) the data, fit, save; returns the summary (also written as summary.json)."""
     cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EstimatorAppConfig), cfg))
-    torch.set_num_threads(1)
-    if cfg.kind == "vision":
-        raise NotImplementedError(
-            "kind=vision (vision-greedy: ResNet-18 on RGB-D) is not implemented yet: it needs torchvision, which "
-            "is not a dependency of this project; kind=tactile works")
+    torch.set_num_threads(max(1, int(cfg.fit.threads)))
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    if cfg.data.load:
-        dataset = data_lib.load_dataset(cfg.data.load)
-        dataset_path = Path(cfg.data.load)
-    else:
-        dataset = data_lib.collect_dataset(cfg.data.episodes, env=cfg.data.env, seed=cfg.data.seed,
-                                           max_random=cfg.data.max_random, workers=cfg.data.workers,
-                                           progress=cfg.progress,
-                                           task_kwargs=({} if cfg.data.max_actions is None
-                                                        else {"max_actions": int(cfg.data.max_actions)}))
-        dataset_path = data_lib.save_dataset(dataset, run_dir / "dataset.pt")
+    dataset, dataset_path = _dataset(cfg, run_dir)
     collect_s = time.monotonic() - t0
-    train, held_out = data_lib.split(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
     t1 = time.monotonic()
-    model, info = fit_estimator(train, held_out, cfg.fit, progress=cfg.progress)
+    if cfg.kind == "tactile":
+        train, held_out = data_lib.split(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
+        model, info = fit_estimator(train, held_out, cfg.fit, progress=cfg.progress)
+        errors = boundary_errors(model, held_out) if held_out["features"].shape[0] else {}
+        sizes = {"moves": int(dataset["mask"].sum()), "train_episodes": int(train["features"].shape[0]),
+                 "held_out_episodes": int(held_out["features"].shape[0])}
+    else:
+        from velcro_rl.baselines import vision_data
+
+        train, held_out = vision_data.split_images(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
+        model, info = fit_vision_estimator(train, held_out, cfg.fit, int(dataset["config"]["image_size"]),
+                                           progress=cfg.progress)
+        errors = vision_errors(model, held_out) if held_out["rgb"].shape[0] else {}
+        sizes = {"images": int(dataset["rgb"].shape[0]), "train_images": int(train["rgb"].shape[0]),
+                 "held_out_images": int(held_out["rgb"].shape[0]),
+                 "held_out_episodes": int(held_out["episode"].unique().numel()),
+                 "image_size": int(dataset["config"]["image_size"])}
     fit_s = time.monotonic() - t1
-    errors = boundary_errors(model, held_out) if held_out["features"].shape[0] else {}
     outcomes = dataset["outcomes"]
     summary = {
         "kind": cfg.kind,
         "dataset": str(dataset_path),
         "episodes": len(outcomes),
-        "moves": int(dataset["mask"].sum()),
-        "train_episodes": int(train["features"].shape[0]),
-        "held_out_episodes": int(held_out["features"].shape[0]),
+        **sizes,
         "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))},
         "held_out_errors": errors,
         "collect_seconds": round(collect_s, 1),
@@ -167,12 +238,32 @@ def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
         "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
         "history": info["history"],
     }
-    meta = {k: summary[k] for k in ("kind", "episodes", "moves", "held_out_errors", "config")}
+    meta = {k: summary[k] for k in ("kind", "episodes", *sizes, "held_out_errors", "config")}
     meta["command"] = "python -m velcro_rl.baselines.train_estimator " + " ".join(
         f"{k}={v}" for k, v in _flat(summary["config"]).items())
     summary["estimator"] = str(model.save(run_dir / "estimator.pt", metadata=meta))
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def _dataset(cfg: EstimatorAppConfig, run_dir: Path) -> tuple[dict, Path]:
+    """The run's dataset: ``data.load``, or collected now and saved as ``run_dir/dataset.pt``."""
+    d = cfg.data
+    if cfg.kind == "tactile":
+        from velcro_rl.baselines.estimator_data import collect_dataset as collect, load_dataset as load, save_dataset as save
+
+        extra = {}
+    else:
+        from velcro_rl.baselines.vision_data import (collect_image_dataset as collect, load_image_dataset as load,
+                                                     save_image_dataset as save)
+
+        extra = {"image_size": int(d.image_size), "image_rate": float(d.image_rate)}
+    if d.load:
+        return load(d.load), Path(d.load)
+    dataset = collect(d.episodes, env=d.env, seed=d.seed, max_random=d.max_random, workers=d.workers,
+                      progress=cfg.progress,
+                      task_kwargs={} if d.max_actions is None else {"max_actions": int(d.max_actions)}, **extra)
+    return dataset, save(dataset, run_dir / "dataset.pt")
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -194,7 +285,8 @@ def _hydra_main(cfg: DictConfig) -> None:
     use_standard_start_method()
     summary = run(cfg, HydraConfig.get().runtime.output_dir)
     e = summary["held_out_errors"]
-    print(json.dumps({"estimator": summary["estimator"], "episodes": summary["episodes"], "moves": summary["moves"],
+    sizes = {k: summary[k] for k in ("moves", "images") if k in summary}
+    print(json.dumps({"estimator": summary["estimator"], "episodes": summary["episodes"], **sizes,
                       **{k: round(v, 3) for k, v in e.items() if isinstance(v, float)}}))
 
 

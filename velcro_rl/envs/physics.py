@@ -10,6 +10,7 @@ from velcro_rl.envs import model as model_lib
 from velcro_rl.envs import mujoco_kernels as kernels
 from velcro_rl.envs.geometry import Geometry
 from velcro_rl.envs.pinch import Pinch
+from velcro_rl.envs.spec import CAMERA
 from velcro_rl.envs.strip import Strip
 
 # MuJoCo's warnings for a blown-up state (it resets the state itself when they fire).
@@ -18,6 +19,8 @@ _BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjt
 
 
 DIVERGED_PINCH_LOAD = 3.0
+RGBD_MAX_DEPTH = 4.0
+"""Depth (m) at which the camera image's depth channel is clipped (the camera is 2 m from the scene)."""
 """Pinch loads above this many times the pinch's limit at one check are flagged as divergence: the
 load rises with the gripper's motion, so it crosses 1 (the pinch lets go) well before; measured,
 such jumps came from the strip solver under pulls of several hundred newtons (docs/simulator.md)."""
@@ -280,21 +283,59 @@ class VelcroPhysics(engine.Physics):
                                  self._raw_model.dof_damping[self._handle_dof:self._handle_dof + 6])
 
     # ------------------------------------------------------------------ rendering
-    def render(self, *args, scene_callback=None, **kwargs):
+    def render(self, *args, scene_callback=None, uniform_strip: bool = False, **kwargs):
         """Renders like :meth:`dm_control.mujoco.Physics.render`, with the strip drawn in: attached
-        nodes blue, peeled nodes orange."""
+        nodes blue, peeled nodes orange, or with ``uniform_strip`` all one fabric colour (what a
+        camera sees: a hook does not change colour when it lets go)."""
 
         def draw(physics, scene):
-            physics._draw_strip(scene)
+            physics._draw_strip(scene, uniform_strip)
             if scene_callback is not None:
                 scene_callback(physics, scene)
 
         return super().render(*args, scene_callback=draw, **kwargs)
 
-    def _draw_strip(self, scene: mujoco.MjvScene) -> None:
+    def rgbd(self, size: int, camera: str = CAMERA) -> np.ndarray:
+        """[4, size, size] float32 image of the fixed camera: RGB in [0, 1], then depth (m, clipped at
+        ``RGBD_MAX_DEPTH``: the background). The strip is drawn in one colour and hides what lies
+        behind it, so the peeling boundary is seen only where nothing (the flap, the gripper) stands
+        in front of it. One render pass gives both (``render`` twice costs twice as much)."""
+        cameras = self.__dict__.setdefault("_rgbd_cameras", {})
+        key = (int(size), camera)
+        if key not in cameras:
+            cameras[key] = engine.Camera(self, height=int(size), width=int(size), camera_id=camera)
+            # Software rendering (egl on a CPU) spends most of a frame on the 4096^2 shadow map
+            # and the reflections; the image does not need them.
+            cameras[key].scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            cameras[key].scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        cam = cameras[key]
+        cam.update()
+        self._draw_strip(cam.scene, uniform=True)
+        rect = mujoco.MjrRect(0, 0, int(size), int(size))
+        rgb = np.empty((int(size), int(size), 3), np.uint8)
+        depth = np.empty((int(size), int(size)), np.float32)
+
+        def draw_and_read():
+            mujoco.mjr_render(rect, cam.scene.ptr, self.contexts.mujoco.ptr)
+            mujoco.mjr_readPixels(rgb, depth, rect, self.contexts.mujoco.ptr)
+
+        with self.contexts.gl.make_current() as ctx:
+            ctx.call(draw_and_read)
+        extent = self.model.stat.extent
+        near, far = self.model.vis.map.znear * extent, self.model.vis.map.zfar * extent
+        metres = near / (1.0 - depth * (1.0 - near / far))  # the depth buffer's [0, 1] to metres
+        image = np.concatenate([np.moveaxis(rgb, -1, 0) / 255.0, np.minimum(metres, RGBD_MAX_DEPTH)[None]])
+        return np.ascontiguousarray(image[:, ::-1]).astype(np.float32)  # the buffer's first row is the bottom
+
+    def _draw_strip(self, scene: mujoco.MjvScene, uniform: bool = False) -> None:
         p = self.params
         half = np.array([0.45 * p.spacing, 0.45 * p.spacing, 0.0015])
-        colours = {True: np.array([0.15, 0.35, 0.8, 1.0], np.float32), False: np.array([0.95, 0.55, 0.1, 1.0], np.float32)}
+        if uniform:
+            fabric = np.array([0.8, 0.78, 0.7, 1.0], np.float32)
+            colours = {True: fabric, False: fabric}
+        else:
+            colours = {True: np.array([0.15, 0.35, 0.8, 1.0], np.float32),
+                       False: np.array([0.95, 0.55, 0.1, 1.0], np.float32)}
         normals = self.strip.normals
         for i, (position, attached) in enumerate(zip(self.strip.positions, self.strip.attached)):
             if scene.ngeom >= scene.maxgeom:

@@ -45,6 +45,13 @@ BOUNDARY_DIRECTION = "boundary_direction"
 """[3] unit surface tangent at the boundary pointing toward the part still attached."""
 PRIVILEGED_KEYS = (BOUNDARY_POINT, BOUNDARY_NORMAL, BOUNDARY_DIRECTION)
 
+# Camera image, present only with ``camera_size > 0`` (the vision-greedy baseline).
+RGBD = "rgbd"
+"""[4, size, size] float32 from the fixed camera :data:`CAMERA`: RGB in [0, 1], then depth (m);
+the strip drawn in one colour (``VelcroPhysics.rgbd``)."""
+CAMERA = "overview"
+"""The scene's fixed camera: 2 m from the origin, 41 degrees below the horizon, every test geometry in frame."""
+
 
 class Outcome(enum.IntEnum):
     """How an episode ended (``Task.outcome``)."""

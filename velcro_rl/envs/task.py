@@ -34,6 +34,8 @@ class TaskParams:
         the handle feels the strip's linearised wrench, see docs/simulator.md].
       max_actions: time limit in primitives; reaching it truncates with discount 1 [200].
       privileged: add the true peeling boundary to the observations [False].
+      camera_size: side (pixels) of the fixed camera's RGB-D image added to the observations as
+        ``rgbd`` [4, size, size] (vision-greedy); 0 = no camera [0].
     """
 
     delta: float = 0.015
@@ -43,6 +45,7 @@ class TaskParams:
     strip_interval: int = 7
     max_actions: int = 200
     privileged: bool = False
+    camera_size: int = 0
 
     def __post_init__(self):
         for name in ("delta", "action_duration"):
@@ -51,6 +54,9 @@ class TaskParams:
                 raise ValueError(f"TaskParams.{name} must be a positive number, got {value!r}")
         if self.delta > 0.2:
             raise ValueError(f"TaskParams.delta must be at most 0.2 m, got {self.delta}")
+        if (not isinstance(self.camera_size, (int, np.integer)) or isinstance(self.camera_size, bool)
+                or not 0 <= self.camera_size <= 1024):
+            raise ValueError(f"TaskParams.camera_size must be an integer in [0, 1024], got {self.camera_size!r}")
         for name in ("num_samples", "steps_per_sample", "strip_interval", "max_actions"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
@@ -169,6 +175,9 @@ class VelcroPeel(base.Task):
         if self.params.privileged:
             for key in spec.PRIVILEGED_KEYS:
                 obs[key] = specs.Array((3,), np.float64, key)
+        if self.params.camera_size:
+            size = int(self.params.camera_size)
+            obs[spec.RGBD] = specs.Array((4, size, size), np.float32, spec.RGBD)
         return obs
 
     # -------------------------------------------------------------------------------- outputs
@@ -187,6 +196,8 @@ class VelcroPeel(base.Task):
             obs[spec.BOUNDARY_POINT] = point
             obs[spec.BOUNDARY_NORMAL] = normal
             obs[spec.BOUNDARY_DIRECTION] = direction
+        if self.params.camera_size:
+            obs[spec.RGBD] = physics.rgbd(int(self.params.camera_size))
         return obs
 
     def get_reward(self, physics) -> float:

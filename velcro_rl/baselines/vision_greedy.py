@@ -1,0 +1,70 @@
+"""Vision-greedy (the paper's section V-D): GeomGreedy acting on a boundary estimated from a camera.
+
+Each move the policy reads the fixed camera's RGB-D image (observation ``rgbd``: the environment needs
+``camera_size`` = the estimator's ``image_size``), has a trained
+:class:`~velcro_rl.baselines.vision.VisionEstimator` estimate the boundary point, normal and
+direction, and gives :class:`~velcro_rl.baselines.GeomGreedy` the estimate in place of the true,
+privileged boundary, which it never sees.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import dm_env
+import numpy as np
+import torch
+
+from velcro_rl.baselines.scripted import GeomGreedy
+from velcro_rl.baselines.vision import VisionEstimator, load_vision_estimator
+from velcro_rl.envs import spec
+
+DEFAULT_VISION_ESTIMATOR = Path(__file__).resolve().parents[2] / "pretrained" / "vision_estimator.pt"
+"""The shipped estimator (``pretrained/vision_estimator.pt``, see ``pretrained/README.md``)."""
+
+
+class VisionGreedy:
+    """GeomGreedy on the boundary estimated from each camera image.
+
+    Args:
+      estimator: a :class:`VisionEstimator` or the path of a saved one (default: the shipped one).
+      **greedy_kwargs: passed to :class:`GeomGreedy` (``peel_angle``, ``lead``, ...).
+    """
+
+    def __init__(self, estimator: VisionEstimator | str | Path | None = None, **greedy_kwargs):
+        if estimator is None or isinstance(estimator, (str, Path)):
+            estimator, _ = load_vision_estimator(estimator or DEFAULT_VISION_ESTIMATOR)
+        self.estimator = estimator.eval()
+        self.greedy = GeomGreedy(**greedy_kwargs)
+        self.last_estimate: dict | None = None
+
+    @property
+    def camera_size(self) -> int:
+        """The ``camera_size`` the environment must be loaded with."""
+        return self.estimator.image_size
+
+    def reset(self) -> None:
+        self.last_estimate = None
+
+    @torch.no_grad()
+    def estimate(self, observation) -> dict:
+        """The boundary estimate (world frame) from one observation's ``rgbd`` image, keyed like the
+        privileged observations."""
+        if spec.RGBD not in observation:
+            raise KeyError(f"vision-greedy needs the camera image: load the environment with "
+                           f"camera_size={self.camera_size}")
+        image = torch.as_tensor(np.asarray(observation[spec.RGBD], np.float32))[None]
+        point_cm, normal, direction = self.estimator(image)
+        self.last_estimate = {
+            spec.BOUNDARY_POINT: point_cm[0].double().numpy() / 100.0,
+            spec.BOUNDARY_NORMAL: normal[0].double().numpy(),
+            spec.BOUNDARY_DIRECTION: direction[0].double().numpy(),
+        }
+        return self.last_estimate
+
+    def __call__(self, timestep: dm_env.TimeStep) -> int:
+        if timestep.first():
+            self.reset()
+        visible = {k: v for k, v in timestep.observation.items() if k not in spec.PRIVILEGED_KEYS}
+        observation = {**visible, **self.estimate(visible)}
+        return int(self.greedy(timestep._replace(observation=observation)))
