@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +15,8 @@ from velcro_rl.baselines.train_estimator import FitConfig, fit_estimator
 from velcro_rl.envs import Geometry, load, spec
 from velcro_rl.envs.geometry import rotation_matrix
 
-ROOT = Path(__file__).resolve().parents[1]
+from python_runner import run_python
+
 
 
 def test_dataset_labels_follow_the_true_geometry():
@@ -94,15 +91,10 @@ def test_tactile_greedy_acts_without_the_privileged_observations(tmp_path):
         load_estimator(tmp_path / "bad.pt")
 
 
-def _run(args, timeout=400):
-    env = dict(os.environ, OMP_NUM_THREADS="1", HYDRA_FULL_ERROR="1")
-    return subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.mark.timeout(500)
 def test_app_trains_an_estimator_and_evaluate_runs_tactile_greedy_on_it(tmp_path):
     run_dir = tmp_path / "est"
-    out = _run(["-m", "velcro_rl.baselines.train_estimator", "kind=tactile", "data.episodes=4", "data.workers=2",
+    out = run_python(["-m", "velcro_rl.baselines.train_estimator", "kind=tactile", "data.episodes=4", "data.workers=2",
                 "data.max_actions=20",
                 "fit.epochs=2", "progress=false", f"hydra.run.dir={run_dir}"])
     assert out.returncode == 0, out.stderr[-3000:]
@@ -112,7 +104,7 @@ def test_app_trains_an_estimator_and_evaluate_runs_tactile_greedy_on_it(tmp_path
     _, meta = load_estimator(run_dir / "estimator.pt")
     assert "train_estimator" in meta["command"] and meta["episodes"] == 4
     result = tmp_path / "tg.json"
-    out = _run(["-m", "velcro_rl.evaluate", "agent=tactile_greedy", f"checkpoint={run_dir / 'estimator.pt'}",
+    out = run_python(["-m", "velcro_rl.evaluate", "agent=tactile_greedy", f"checkpoint={run_dir / 'estimator.pt'}",
                 "case=2", "episodes=1", "+env.task_kwargs.max_actions=10", "progress=false", f"output={result}",
                 f"hydra.run.dir={tmp_path / 'eval'}"])
     assert out.returncode == 0, out.stderr[-3000:]
@@ -122,7 +114,7 @@ def test_app_trains_an_estimator_and_evaluate_runs_tactile_greedy_on_it(tmp_path
 
 
 def test_evaluate_refuses_geom_greedy_with_a_checkpoint(tmp_path):
-    out = _run(["-m", "velcro_rl.evaluate", "agent=geom_greedy", f"checkpoint={tmp_path}", "case=1", "episodes=1",
+    out = run_python(["-m", "velcro_rl.evaluate", "agent=geom_greedy", f"checkpoint={tmp_path}", "case=1", "episodes=1",
                 f"hydra.run.dir={tmp_path}"])
     assert out.returncode != 0 and "takes no checkpoint" in out.stderr
 

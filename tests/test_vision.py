@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +17,8 @@ from velcro_rl.baselines.vision_greedy import VisionGreedy  # noqa: E402
 from velcro_rl.envs import Geometry, load, spec  # noqa: E402
 from velcro_rl.envs.geometry import rotation_matrix  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+from python_runner import run_python  # noqa: E402
+
 
 
 def test_the_camera_sees_the_strip_but_not_which_hooks_hold():
@@ -120,15 +117,10 @@ def test_vision_greedy_acts_on_the_camera_alone():
         policy(load("case2", seed=0, max_actions=2).reset())
 
 
-def _run(args, timeout=400):
-    env = dict(os.environ, OMP_NUM_THREADS="1", HYDRA_FULL_ERROR="1")
-    return subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.mark.timeout(500)
 def test_app_trains_a_vision_estimator_and_evaluate_runs_vision_greedy_on_it(tmp_path):
     run_dir = tmp_path / "est"
-    out = _run(["-m", "velcro_rl.baselines.train_estimator", "kind=vision", "data.episodes=4", "data.workers=1",
+    out = run_python(["-m", "velcro_rl.baselines.train_estimator", "kind=vision", "data.episodes=4", "data.workers=1",
                 "data.max_actions=15", "data.image_size=32", "data.image_rate=0.5", "fit.epochs=1",
                 "fit.held_out=0.5", "progress=false", f"hydra.run.dir={run_dir}"])
     assert out.returncode == 0, out.stderr[-3000:]
@@ -138,7 +130,7 @@ def test_app_trains_a_vision_estimator_and_evaluate_runs_vision_greedy_on_it(tmp
     model, meta = load_vision_estimator(run_dir / "estimator.pt")
     assert "kind=vision" in meta["command"] and model.image_size == 32
     result = tmp_path / "vg.json"
-    out = _run(["-m", "velcro_rl.evaluate", "agent=vision_greedy", f"checkpoint={run_dir / 'estimator.pt'}",
+    out = run_python(["-m", "velcro_rl.evaluate", "agent=vision_greedy", f"checkpoint={run_dir / 'estimator.pt'}",
                 "case=2", "episodes=1", "+env.task_kwargs.max_actions=5", "progress=false", f"output={result}",
                 f"hydra.run.dir={tmp_path / 'eval'}"])
     assert out.returncode == 0, out.stderr[-3000:]

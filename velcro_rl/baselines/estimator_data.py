@@ -161,6 +161,7 @@ def pack(rows: list[dict], config: dict) -> dict:
 
 
 def save_dataset(data: dict, path: str | Path) -> Path:
+    """Write a dataset (``torch.save``, creating the folder); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(data, path)

@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Optional
 
 import hydra
-import numpy as np
 import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -114,34 +113,16 @@ def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig, progress: 
     valid = train["features"][mask]
     mean, std = valid.mean(0), valid.std(0).clamp_min(1e-3)
     model = BoundaryEstimator(hidden=cfg.hidden, mean=mean, std=std)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    n = int(train["features"].shape[0])
-    gen = torch.Generator().manual_seed(cfg.seed)
-    history = []
-    epochs = _epochs(cfg, progress, "tactile")
-    for epoch in epochs:
-        model.train()
-        order = torch.randperm(n, generator=gen)
-        total, batches = 0.0, 0
-        for i in range(0, n, int(cfg.batch_size)):
-            idx = order[i:i + int(cfg.batch_size)]
-            t = int(train["lengths"][idx].max())
-            pred, _ = model(train["features"][idx, :t])
-            loss = boundary_loss(pred, train["offset_cm"][idx, :t], train["normal"][idx, :t],
-                                 train["direction"][idx, :t], train["mask"][idx, :t])
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-            opt.step()
-            total, batches = total + loss.item(), batches + 1
-        row = {"epoch": epoch + 1, "train_loss": total / max(1, batches)}
-        if held_out is not None and held_out["features"].shape[0] > 0:
-            model.eval()
-            row.update({f"held_out_{k}": v for k, v in boundary_errors(model, held_out).items()})
-        history.append(row)
-        _show(epochs, row)
-    model.eval()
-    return model, {"history": history}
+
+    def batch_loss(idx):
+        t = int(train["lengths"][idx].max())
+        pred, _ = model(train["features"][idx, :t])
+        return boundary_loss(pred, train["offset_cm"][idx, :t], train["normal"][idx, :t],
+                             train["direction"][idx, :t], train["mask"][idx, :t])
+
+    has_held_out = held_out is not None and held_out["features"].shape[0] > 0
+    return _fit(model, int(train["features"].shape[0]), batch_loss,
+                (lambda: boundary_errors(model, held_out)) if has_held_out else None, cfg, "tactile", progress)
 
 
 def fit_vision_estimator(train: dict, held_out: dict | None, cfg: FitConfig, image_size: int,
@@ -157,28 +138,43 @@ def fit_vision_estimator(train: dict, held_out: dict | None, cfg: FitConfig, ima
     sample = images(train, torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed))[:512])
     mean, std = sample.mean((0, 2, 3)), sample.std((0, 2, 3)).clamp_min(1e-3)
     model = VisionEstimator(image_size=image_size, mean=mean, std=std)
+
+    def batch_loss(idx):
+        if len(idx) < 2:  # batch normalisation needs two
+            return None
+        return boundary_loss(model(images(train, idx)), train["point_cm"][idx], train["normal"][idx],
+                             train["direction"][idx], torch.ones(len(idx), dtype=torch.bool))
+
+    has_held_out = held_out is not None and held_out["rgb"].shape[0] > 0
+    return _fit(model, n, batch_loss, (lambda: vision_errors(model, held_out)) if has_held_out else None,
+                cfg, "vision", progress)
+
+
+def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, progress: bool):
+    """Adam over shuffled batches of the ``n`` training items: ``batch_loss(indices)`` (None skips a
+    batch), ``held_out_errors()`` after each epoch (None: no held-out data). Returns the model (eval
+    mode) and ``{"history": [per-epoch rows]}``."""
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
-    epochs = _epochs(cfg, progress, "vision")
+    epochs = _epochs(cfg, progress, kind)
     for epoch in epochs:
         model.train()
         order = torch.randperm(n, generator=gen)
         total, batches = 0.0, 0
         for i in range(0, n, int(cfg.batch_size)):
-            idx = order[i:i + int(cfg.batch_size)]
-            if len(idx) < 2:  # batch normalisation needs two
+            loss = batch_loss(order[i:i + int(cfg.batch_size)])
+            if loss is None:
                 continue
-            loss = boundary_loss(model(images(train, idx)), train["point_cm"][idx], train["normal"][idx],
-                                 train["direction"][idx], torch.ones(len(idx), dtype=torch.bool))
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
             opt.step()
             total, batches = total + loss.item(), batches + 1
         row = {"epoch": epoch + 1, "train_loss": total / max(1, batches)}
-        if held_out is not None and held_out["rgb"].shape[0] > 0:
-            row.update({f"held_out_{k}": v for k, v in vision_errors(model, held_out).items()})
+        if held_out_errors is not None:
+            model.eval()
+            row.update({f"held_out_{k}": v for k, v in held_out_errors().items()})
         history.append(row)
         _show(epochs, row)
     model.eval()

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from velcro_rl.baselines.estimator import read_format_file
-from velcro_rl.baselines.estimator_data import collect_rows, exploration_steps
+from velcro_rl.baselines.estimator_data import collect_rows, exploration_steps, save_dataset
 from velcro_rl.envs import spec
 from velcro_rl.rollouts import geometry_to_dict
 
@@ -102,11 +102,8 @@ def images(data: dict, index=slice(None)) -> torch.Tensor:
     return torch.cat([data["rgb"][index].float() / 255.0, data["depth"][index].float()], dim=1)
 
 
-def save_image_dataset(data: dict, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(data, path)
-    return path
+save_image_dataset = save_dataset
+"""Write a dataset (``torch.save``, creating the folder)."""
 
 
 def load_image_dataset(path: str | Path) -> dict:

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import dm_env
 import numpy as np
 import torch
 
-from velcro_rl.baselines.scripted import GeomGreedy
+from velcro_rl.baselines.estimated_greedy import EstimatedGreedy
 from velcro_rl.baselines.vision import VisionEstimator, load_vision_estimator
 from velcro_rl.envs import spec
 
@@ -23,7 +22,7 @@ DEFAULT_VISION_ESTIMATOR = Path(__file__).resolve().parents[2] / "pretrained" / 
 """The shipped estimator (``pretrained/vision_estimator.pt``, see ``pretrained/README.md``)."""
 
 
-class VisionGreedy:
+class VisionGreedy(EstimatedGreedy):
     """GeomGreedy on the boundary estimated from each camera image.
 
     Args:
@@ -32,19 +31,15 @@ class VisionGreedy:
     """
 
     def __init__(self, estimator: VisionEstimator | str | Path | None = None, **greedy_kwargs):
+        super().__init__(**greedy_kwargs)
         if estimator is None or isinstance(estimator, (str, Path)):
             estimator, _ = load_vision_estimator(estimator or DEFAULT_VISION_ESTIMATOR)
         self.estimator = estimator.eval()
-        self.greedy = GeomGreedy(**greedy_kwargs)
-        self.last_estimate: dict | None = None
 
     @property
     def camera_size(self) -> int:
         """The ``camera_size`` the environment must be loaded with."""
         return self.estimator.image_size
-
-    def reset(self) -> None:
-        self.last_estimate = None
 
     @torch.no_grad()
     def estimate(self, observation) -> dict:
@@ -55,16 +50,8 @@ class VisionGreedy:
                            f"camera_size={self.camera_size}")
         image = torch.as_tensor(np.asarray(observation[spec.RGBD], np.float32))[None]
         point_cm, normal, direction = self.estimator(image)
-        self.last_estimate = {
+        return {
             spec.BOUNDARY_POINT: point_cm[0].double().numpy() / 100.0,
             spec.BOUNDARY_NORMAL: normal[0].double().numpy(),
             spec.BOUNDARY_DIRECTION: direction[0].double().numpy(),
         }
-        return self.last_estimate
-
-    def __call__(self, timestep: dm_env.TimeStep) -> int:
-        if timestep.first():
-            self.reset()
-        visible = {k: v for k, v in timestep.observation.items() if k not in spec.PRIVILEGED_KEYS}
-        observation = {**visible, **self.estimate(visible)}
-        return int(self.greedy(timestep._replace(observation=observation)))
