@@ -137,3 +137,15 @@ def test_app_trains_a_vision_estimator_and_evaluate_runs_vision_greedy_on_it(tmp
     report = json.loads(result.read_text())
     assert report["agent"] == "vision_greedy" and report["estimator"].endswith("estimator.pt")
     assert report["summary"]["episodes"] == 1 and 1 <= report["episodes"][0]["finish_time"] <= 5
+
+
+def test_the_shipped_vision_estimator_loads_and_says_how_it_was_made():
+    """pretrained/vision_estimator.pt is what `evaluate agent=vision_greedy` uses by default."""
+    from velcro_rl.baselines.vision_greedy import DEFAULT_VISION_ESTIMATOR
+
+    model, meta = load_vision_estimator(DEFAULT_VISION_ESTIMATOR)
+    assert meta["kind"] == "vision" and meta["episodes"] == 1000 and "kind=vision" in meta["command"]
+    assert meta["images"] > 4000 and meta["held_out_errors"]["position_cm_median"] < 10.0
+    policy = VisionGreedy()  # the default file
+    ts = load("case1", seed=0, max_actions=3, camera_size=policy.camera_size).reset()
+    assert 0 <= policy(ts) < spec.NUM_ACTIONS
