@@ -153,7 +153,7 @@ def fit_vision_estimator(train: dict, held_out: dict | None, cfg: FitConfig, ima
 def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, progress: bool):
     """Adam over shuffled batches of the ``n`` training items: ``batch_loss(indices)`` (None skips a
     batch), ``held_out_errors()`` after each epoch (None: no held-out data). Returns the model (eval
-    mode) and ``{"history": [per-epoch rows]}``."""
+    mode) and ``{"history": [per-epoch rows], "held_out_errors": the final model's}``."""
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
@@ -178,7 +178,11 @@ def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, 
         history.append(row)
         _show(epochs, row)
     model.eval()
-    return model, {"history": history}
+    if history and held_out_errors is not None:  # the last epoch's errors are the final model's
+        errors = {k[len("held_out_"):]: v for k, v in history[-1].items() if k.startswith("held_out_")}
+    else:
+        errors = held_out_errors() if held_out_errors is not None else {}
+    return model, {"history": history, "held_out_errors": errors}
 
 
 @torch.no_grad()
@@ -206,7 +210,6 @@ def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
     if cfg.kind == "tactile":
         train, held_out = data_lib.split(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
         model, info = fit_estimator(train, held_out, cfg.fit, progress=cfg.progress)
-        errors = boundary_errors(model, held_out) if held_out["features"].shape[0] else {}
         sizes = {"moves": int(dataset["mask"].sum()), "train_episodes": int(train["features"].shape[0]),
                  "held_out_episodes": int(held_out["features"].shape[0])}
     else:
@@ -215,7 +218,6 @@ def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
         train, held_out = vision_data.split_images(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
         model, info = fit_vision_estimator(train, held_out, cfg.fit, int(dataset["config"]["image_size"]),
                                            progress=cfg.progress)
-        errors = vision_errors(model, held_out) if held_out["rgb"].shape[0] else {}
         sizes = {"images": int(dataset["rgb"].shape[0]), "train_images": int(train["rgb"].shape[0]),
                  "held_out_images": int(held_out["rgb"].shape[0]),
                  "held_out_episodes": int(held_out["episode"].unique().numel()),
@@ -228,7 +230,7 @@ def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
         "episodes": len(outcomes),
         **sizes,
         "outcomes": {o: outcomes.count(o) for o in sorted(set(outcomes))},
-        "held_out_errors": errors,
+        "held_out_errors": info["held_out_errors"],
         "collect_seconds": round(collect_s, 1),
         "fit_seconds": round(fit_s, 1),
         "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
