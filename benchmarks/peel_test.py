@@ -20,21 +20,26 @@ Sections, all on an untilted flat strip (``Geometry()``):
   touch the table, so the flap's end can run down to the surface). Every primitive the gripper moves by ``delta``
   toward the point ``B + (|G - B| + delta) u(theta)`` (``B`` the true peeling boundary, ``G`` the
   grasp point, ``u(theta) = cos(theta) (-b) + sin(theta) n``), which holds the flap at theta while
-  pulling. The net fingertip force ``|f1 + f2|`` of every tactile sample taken while the peeled
-  fraction lies in ``[--steady-from, --steady-to)`` gives the steady mean and peak.
+  pulling. As in a peel standard, the first ``--leader`` of the strip is peeled at 90 degrees (a
+  pre-peeled leader), and the gripper's servos get a crosshead's force limit (``--clamp-force-limit``).
+  The net fingertip force ``|f1 + f2|`` of every tactile sample taken while the peeled
+  fraction lies in ``[--steady-from, --steady-to)`` gives the steady mean and peak; the flap angle
+  actually held over that part (``flap_angle_deg``) is reported beside the commanded one: at low
+  angles the front runs ahead of a 1.5 cm move and the flap lags (30 -> ~21 degrees), so the figure
+  and ``kendall_force_at_flap_N`` use the angle achieved.
 * ``lift``: a constant straight-up pull (+z) from the start, until success, lost hold or the limit.
 * ``hold``: the same pull on unbreakable hooks: the peak net force before the hold is lost is what
   the pinch carries.
 
 Kendall's curve is drawn with ``F90`` = the measured steady mean at 90 degrees and the model's
 ``EA = link_stiffness * spacing * rows``. Prints a table; the LAST stdout line is one JSON object with
-(at least) ``angles_deg``, ``mean_force_N``, ``peak_force_N``, ``kendall_F90_N``, ``kendall_EA_N``,
+(at least) ``angles_deg``, ``flap_angle_deg``, ``mean_force_N``, ``peak_force_N``, ``kendall_F90_N``, ``kendall_EA_N``,
 ``kendall_force_N``, ``lift_success``, ``lift_peak_N``, ``hold_N``. ``--out`` receives ``peel_test.json``
 and ``peel_test.png``.
 
 Usage::
 
-    .venv/bin/python benchmarks/peel_test.py                  # ~1 min
+    .venv/bin/python benchmarks/peel_test.py                  # ~10 s
     .venv/bin/python benchmarks/peel_test.py --figure docs/figures/peel_test.png
     .venv/bin/python benchmarks/peel_test.py --quick          # seconds, for the smoke test
 """
@@ -97,17 +102,18 @@ def _status(physics) -> str | None:
 
 
 def steady_peel(theta_deg: float, delta: float, nsteps: int, max_primitives: int, steady: tuple[float, float],
-                clamp: bool = True, **model_kwargs) -> dict:
+                clamp: bool = True, leader: float = 0.0, **model_kwargs) -> dict:
     """One closed-loop peel at ``theta_deg`` (module docstring); forces while ``steady[0] <= eta < steady[1]``."""
     env = _make_physics(clamp, **model_kwargs)
     ph = env.physics
     th = np.radians(theta_deg)
-    steady_forces, all_peaks = [], []
+    steady_forces, steady_angles, all_peaks = [], [], []
     outcome, primitives = "time_limit", 0
     for primitives in range(1, max_primitives + 1):
         point, normal, toward_attached = ph.peeling_boundary()
         grip = ph.gripper_position()
-        u = np.cos(th) * -toward_attached + np.sin(th) * normal
+        angle = th if ph.peeled_fraction() >= leader else np.pi / 2
+        u = np.cos(angle) * -toward_attached + np.sin(angle) * normal
         target = point + (np.linalg.norm(grip - point) + delta) * u
         step = target - grip
         eta = ph.peeled_fraction()
@@ -115,6 +121,7 @@ def steady_peel(theta_deg: float, delta: float, nsteps: int, max_primitives: int
         all_peaks.append(float(forces.max()) if forces.size else 0.0)
         if steady[0] <= eta < steady[1]:
             steady_forces.append(forces)
+            steady_angles.append(flap_angle(ph))
         outcome = _status(ph) or outcome
         if outcome != "time_limit":
             break
@@ -124,7 +131,17 @@ def steady_peel(theta_deg: float, delta: float, nsteps: int, max_primitives: int
             "mean_force_N": float(samples.mean()) if samples.size else None,
             "peak_force_N": float(samples.max()) if samples.size else None,
             "p90_force_N": float(np.percentile(samples, 90)) if samples.size else None,
-            "peak_force_all_N": float(max(all_peaks)) if all_peaks else 0.0}
+            "peak_force_all_N": float(max(all_peaks)) if all_peaks else 0.0,
+            "flap_angle_deg": float(np.mean(steady_angles)) if steady_angles else None}
+
+
+def flap_angle(physics) -> float:
+    """The flap's angle now (deg, this module's convention): the line from the true peeling boundary to
+    the grasp point, against the surface ahead of the front on the handle's side."""
+    point, normal, toward_attached = physics.peeling_boundary()
+    flap = physics.gripper_position() - point
+    angle = float(np.degrees(np.arctan2(flap @ normal, -(flap @ toward_attached))))
+    return angle + 360.0 if angle < -90.0 else angle  # a flap just under the surface plane at 180 is 180, not -180
 
 
 def straight_pull(direction, delta: float, nsteps: int, max_primitives: int, **model_kwargs) -> dict:
@@ -156,7 +173,7 @@ def _plot(angles, means, peaks, f90, ea, lift, hold, path: Path) -> None:
         ax.plot(grid, kendall_force(grid, f90, ea), "k-", lw=1.2,
                 label=f"Kendall, F90 = {f90:.1f} N, EA = {ea / 1e3:.1f} kN")
     ok = [m is not None for m in means]
-    a = np.asarray(angles, float)[ok]
+    a = np.asarray(angles, float)[ok]  # the flap angles achieved (the steering lags at low angles)
     ax.plot(a, np.asarray(means, dtype=float)[ok], "o", color="tab:blue", label="steady mean")
     ax.plot(a, np.asarray(peaks, dtype=float)[ok], "^", color="tab:orange", mfc="none", label="steady peak")
     ax.axhline(hold, color="tab:red", ls="--", lw=1, label=f"hold (unbreakable hooks) {hold:.0f} N")
@@ -165,7 +182,7 @@ def _plot(angles, means, peaks, f90, ea, lift, hold, path: Path) -> None:
     ax.set_xlim(-5, 185)
     shown = [v for v in list(peaks) + [hold, lift["peak_force_N"]] if v is not None]
     ax.set_ylim(0, 1.4 * max(shown))
-    ax.set_xlabel("peel angle theta (deg; 180 = folded back over the attached part)")
+    ax.set_xlabel("flap angle theta achieved (deg; 180 = folded back over the attached part)")
     ax.set_ylabel("net fingertip force (N)")
     ax.set_title("peel test, flat strip")
     ax.legend(fontsize=7, loc="upper right")
@@ -184,6 +201,14 @@ def parse_args(argv=None):
                    help="N per finger for the constant-angle peels: a clamp, as a tensile tester's jaws, so the "
                         "strip, not the pinch, is measured; the handle's foot is also lifted off the table "
                         "(0: the task's grip and foot) [400]")
+    p.add_argument("--clamp-force-limit", type=float, default=3000.0,
+                   help="N: the gripper servos' force limit for the constant-angle peels. A tensile tester's "
+                        "crosshead does not stall; the task's 300 N arm stalls under a 30-degree peel (mean "
+                        "~250 N plus the first column's onset), and its release then snaps the stiff strip "
+                        "[3000]")
+    p.add_argument("--leader", type=float, default=0.1,
+                   help="peeled fraction first peeled at 90 degrees, as a peel standard's pre-peeled leader: a "
+                        "30-degree pull on an unpeeled strip loads the first columns in shear [0.1]")
     p.add_argument("--steady-from", type=float, default=0.2, help="peeled fraction where the steady part starts")
     p.add_argument("--steady-to", type=float, default=0.8, help="peeled fraction where it ends")
     p.add_argument("--out", type=Path, default=_common.REPO / "benchmarks" / "out" / "peel_test")
@@ -217,15 +242,18 @@ def main(argv=None) -> dict:
     kw = dict(args.overrides)
 
     runs = []
-    clamp = {**kw, "grip_force": args.clamp_grip} if args.clamp_grip > 0 else kw
+    clamp = ({**kw, "grip_force": args.clamp_grip, "gripper_force_limit": args.clamp_force_limit}
+             if args.clamp_grip > 0 else kw)
     for theta in args.angles:
         r = steady_peel(theta, delta, nsteps, args.max_primitives, (args.steady_from, args.steady_to),
-                        clamp=args.clamp_grip > 0, **clamp)
+                        clamp=args.clamp_grip > 0, leader=args.leader, **clamp)
         runs.append(r)
         mean = "-" if r["mean_force_N"] is None else f"{r['mean_force_N']:6.1f}"
         peak = "-" if r["peak_force_N"] is None else f"{r['peak_force_N']:6.1f}"
+        angle = "-" if r["flap_angle_deg"] is None else f"{r['flap_angle_deg']:5.1f}"
         print(f"theta {theta:5.0f}: {r['outcome']:10s} in {r['primitives']:3d} primitives, peeled "
-              f"{r['peeled_fraction']:.2f}, steady mean {mean} N, peak {peak} N ({r['steady_samples']} samples)",
+              f"{r['peeled_fraction']:.2f}, steady mean {mean} N, peak {peak} N ({r['steady_samples']} samples), "
+              f"flap {angle} deg",
               flush=True)
     lift_max = args.max_primitives if not args.quick else 4
     lift = straight_pull((0, 0, 1), delta, nsteps, lift_max, **kw)
@@ -240,15 +268,19 @@ def main(argv=None) -> dict:
     peaks = [r["peak_force_N"] for r in runs]
     f90 = next((r["mean_force_N"] for r in runs if r["theta_deg"] == 90.0), None)
     kendall = [float(kendall_force(t, f90, ea)) if f90 else None for t in args.angles]
+    achieved = [r["flap_angle_deg"] if r["flap_angle_deg"] is not None else r["theta_deg"] for r in runs]
+    kendall_achieved = [float(kendall_force(t, f90, ea)) if f90 else None for t in achieved]
     valid = [m for m in means if m is not None]
     monotone = len(valid) == len(means) and all(a > b for a, b in zip(means, means[1:]))
     f30 = next((r["mean_force_N"] for r in runs if r["theta_deg"] == 30.0), None)
     result = {
         "benchmark": "peel_test", "quick": args.quick, "overrides": args.overrides,
         "angles_deg": args.angles, "mean_force_N": means, "peak_force_N": peaks,
+        "flap_angle_deg": [r["flap_angle_deg"] for r in runs],
         "p90_force_N": [r["p90_force_N"] for r in runs], "outcomes": [r["outcome"] for r in runs],
         "primitives": [r["primitives"] for r in runs],
         "kendall_F90_N": f90, "kendall_EA_N": ea, "kendall_force_N": kendall,
+        "kendall_force_at_flap_N": kendall_achieved,
         "mean_falls_monotonically": monotone,
         "F30_over_F90": (f30 / f90) if (f30 and f90) else None,
         "lift_success": lift["outcome"] == "success", "lift_outcome": lift["outcome"],
@@ -262,7 +294,7 @@ def main(argv=None) -> dict:
         "machine": machine, "wall_s": round(time.perf_counter() - start, 1),
     }
     for path in {args.out / "peel_test.png", *([args.figure] if args.figure else [])}:
-        _plot(args.angles, means, peaks, f90, ea, lift, hold["peak_force_N"], path)
+        _plot(achieved, means, peaks, f90, ea, lift, hold["peak_force_N"], path)
     print(f"Kendall F90 {f90} N, EA {ea:.0f} N; monotone {monotone}; F30/F90 {result['F30_over_F90']}; "
           f"lift peak / hold {result['lift_peak_over_hold']}")
     return save_and_emit(args.out / "peel_test.json", result, runs=runs, lift=lift, hold=hold)

@@ -145,3 +145,28 @@ def test_tactile_rule_runs(tmp_path):
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     case = result["cases"]["case1"]
     assert case["episodes"] == 1 and sum(case["outcomes"].values()) == 1 and 0.0 <= case["success"] <= 1.0
+
+
+def _peel_test_module():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import peel_test
+    finally:
+        sys.path.pop(0)
+    return peel_test
+
+
+@pytest.mark.timeout(120)
+def test_a_low_angle_peel_in_the_clamp_costs_several_times_f90_and_does_not_diverge():
+    """The peel test's 30-degree peel (a pre-peeled leader, the strip's end in a clamp, a crosshead
+    that does not stall) peels the whole strip at several times the 90-degree force, as Kendall's law
+    says; the flap it actually holds is reported, and lags the commanded 30 degrees. (Started on an
+    unpeeled strip with the task's 300 N servos, the first columns' shear load stalls the gripper and
+    its release snaps the stiff strip: flagged as diverged.)"""
+    peel_test = _peel_test_module()
+    clamp = dict(grip_force=400.0, gripper_force_limit=3000.0)
+    low, right = (peel_test.steady_peel(theta, 0.015, 105, 300, (0.2, 0.8), leader=0.1, **clamp)
+                  for theta in (30.0, 90.0))
+    assert low["outcome"] == right["outcome"] == "success"
+    assert low["mean_force_N"] >= 3.0 * right["mean_force_N"]
+    assert 15.0 < low["flap_angle_deg"] < 30.0 and 85.0 < right["flap_angle_deg"] < 92.0
