@@ -31,6 +31,27 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 
+def add_overrides_argument(parser) -> None:
+    """``--set NAME=VALUE`` (repeatable): a model or task parameter of ``velcro_rl.envs.load``."""
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="override a model or task parameter of load() (VALUE in JSON), e.g. --set "
+                             "grip_force=80 or --set hook_fold_opening=true")
+
+
+def parse_overrides(items) -> dict:
+    """``["name=json", ...]`` -> ``{name: value}``; a value that is not JSON is an error naming it."""
+    overrides = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise SystemExit(f"--set {item!r}: expected NAME=VALUE")
+        try:
+            overrides[name.strip()] = json.loads(value)
+        except json.JSONDecodeError as err:
+            raise SystemExit(f"--set {item!r}: VALUE must be JSON (true, 80, 0.5, [1, 2]): {err}") from None
+    return overrides
+
+
 def machine_info() -> dict:
     """Host, CPU and library versions, and the UTC date."""
     cpu = platform.processor() or ""

@@ -24,7 +24,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -101,8 +100,7 @@ def parse_args(argv=None):
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=_common.REPO / "benchmarks" / "out" / "blind_policies")
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a model or task parameter of load(), e.g. --set grip_force=80")
+    _common.add_overrides_argument(p)
     args = p.parse_args(argv)
     args.only = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = set(args.only) - set(SECTIONS)
@@ -111,10 +109,7 @@ def parse_args(argv=None):
     args.direction_cases = [int(c) for c in args.direction_cases.split(",") if c.strip()]
     if args.quick:
         args.lift_episodes, args.directions, args.direction_episodes, args.workers = 1, 2, 1, 1
-    args.overrides = {}
-    for item in args.set:
-        name, _, value = item.partition("=")
-        args.overrides[name.strip()] = json.loads(value)
+    args.overrides = _common.parse_overrides(args.set)
     if args.quick:
         args.overrides.setdefault("max_actions", 3)
     return args

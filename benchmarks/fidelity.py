@@ -126,7 +126,7 @@ def run_baselines(args, out: Path) -> dict:
     from velcro_rl.envs import load, spec, test_set
 
     policies = {"geom_greedy": lambda: GeomGreedy(), "open_loop": lambda: OpenLoop(seed=0)}
-    extra = {} if args.max_actions is None else {"max_actions": args.max_actions}
+    extra = dict(args.overrides, **({} if args.max_actions is None else {"max_actions": args.max_actions}))
     summary, rows = {}, []
     total = len(args.cases) * len(policies) * args.episodes
     bar = _tqdm(total=total, desc="baselines")
@@ -241,7 +241,7 @@ def _fresh_state(env, columns: int) -> dict:
 def run_void(args, out: Path) -> dict:
     from velcro_rl.envs import Geometry, load
 
-    env = load(Geometry("flat"))
+    env = load(Geometry("flat"), **args.overrides)
     ph = env.physics
     params = env.task.params
     n_columns = ph.params.columns
@@ -380,7 +380,7 @@ def run_cone(args, out: Path) -> dict:
     surfaces = {"flat": Geometry("flat")}
     for r in args.cone_radii:
         surfaces[f"cylinder_r{r:g}"] = Geometry("cylinder", radius=r)
-    extra = {} if args.max_actions is None else {"max_actions": args.max_actions}
+    extra = dict(args.overrides, **({} if args.max_actions is None else {"max_actions": args.max_actions}))
     results = {}
     bar = _tqdm(total=len(surfaces) * len(args.thetas), desc="cone")
     for name, geometry in surfaces.items():
@@ -475,7 +475,7 @@ WRONG_PULLS = {"side+y": np.array([0.0, 1.0, 0.0]), "side-y": np.array([0.0, -1.
 def run_ambiguity(args, out: Path) -> dict:
     from velcro_rl.envs import Geometry, load
 
-    env = load(Geometry("flat"))
+    env = load(Geometry("flat"), **args.overrides)
     ph = env.physics
     params = env.task.params
     pulls = {("peel", k): v for k, v in PEEL_PULLS.items()}
@@ -580,7 +580,9 @@ def parse_args(argv=None):
     p.add_argument("--ambiguity-etas", default="0,0.2,0.5,0.8")
     p.add_argument("--ambiguity-primitives", type=int, default=3)
     p.add_argument("--ambiguity-pulls", default="all", help="comma-separated pull names, or all")
+    _common.add_overrides_argument(p)
     args = p.parse_args(argv)
+    args.overrides = _common.parse_overrides(args.set)
     if args.quick:
         args.episodes = min(args.episodes, 1)
         args.max_actions = args.max_actions or 3
@@ -663,6 +665,7 @@ def main(argv=None) -> dict:
             print(f"[{section}: {timings[section]:.1f} s]")
     wall = time.perf_counter() - start
     final = {"benchmark": "fidelity", "sections": args.only, "episodes": args.episodes, "quick": args.quick,
+             "overrides": args.overrides,
              **headline(results), "params": params, "machine": machine, "section_wall_s": timings,
              "wall_s": round(wall, 1), "out": str(args.out)}
     return _common.save_and_emit(args.out / "fidelity.json", final, details=results)

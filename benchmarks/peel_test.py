@@ -47,7 +47,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -214,18 +213,13 @@ def parse_args(argv=None):
     p.add_argument("--out", type=Path, default=_common.REPO / "benchmarks" / "out" / "peel_test")
     p.add_argument("--figure", type=Path, default=None, help="also write the PNG here (e.g. docs/figures)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a model or task parameter of load(), e.g. --set grip_force=80")
+    _common.add_overrides_argument(p)
     args = p.parse_args(argv)
     args.angles = [float(a) for a in args.angles.split(",") if a.strip()]
     if args.quick:
         args.angles, args.max_primitives = [90.0], 4
         args.steady_from = 0.0
-    overrides = {}
-    for item in args.set:
-        name, _, value = item.partition("=")
-        overrides[name.strip()] = json.loads(value)
-    args.overrides = overrides
+    args.overrides = _common.parse_overrides(args.set)
     return args
 
 

@@ -36,8 +36,10 @@ class ReferenceStrip(Strip):
         intact = np.where(self.attached, 1.0 - self.damage, 0.0)
         offset = x - self.anchors
         normal = np.einsum("ij,ij->i", offset, self.normals)
+        folded = np.maximum(np.einsum("ij,ij->i", offset, self.fold), 0.0)  # zero unless fold_opening
         e += 0.5 * float(np.sum(intact * (self._hook_shear_stiffness * np.sum(offset * offset, axis=1)
-                                          + (p.hook_stiffness - self._hook_shear_stiffness) * normal * normal)))
+                                          + (p.hook_stiffness - self._hook_shear_stiffness)
+                                          * (normal * normal + folded * folded))))
         depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
         e += 0.5 * p.surface_stiffness * float(np.sum(np.minimum(depth, 0.0) ** 2))
         e += p.node_mass * p.gravity * float(np.sum(x[:, 2]))
@@ -50,8 +52,10 @@ class ReferenceStrip(Strip):
         p = self.params
         offset = self.positions - self.anchors
         normal = np.einsum("ij,ij->i", offset, self.normals)
-        shear2 = np.maximum(np.sum(offset * offset, axis=1) - normal * normal, 0.0)
-        lam = np.sqrt((np.maximum(normal, 0.0) / p.hook_break_length) ** 2 + shear2 / p.hook_shear_break_length ** 2)
+        folded = np.maximum(np.einsum("ij,ij->i", offset, self.fold), 0.0)  # a folded front opens in peel
+        shear2 = np.maximum(np.sum(offset * offset, axis=1) - normal * normal - folded * folded, 0.0)
+        lam = np.sqrt((np.maximum(normal, 0.0) ** 2 + folded * folded) / p.hook_break_length ** 2
+                      + shear2 / p.hook_shear_break_length ** 2)
         broken = np.flatnonzero(self.attached & (lam >= 1.0))
         softening = self.attached & (lam < 1.0) & (lam > p.hook_damage_onset)
         if p.hook_damage_onset < 1.0:
@@ -137,7 +141,10 @@ class ReferenceStrip(Strip):
         hook_stretch = x - self.anchors
         stretch_normal = np.einsum("ij,ij->i", hook_stretch, self.normals)
         shear_k, normal_k = self._hook_shear_stiffness, p.hook_stiffness
-        force -= intact[:, None] * (shear_k * hook_stretch + (normal_k - shear_k) * stretch_normal[:, None] * self.normals)
+        folded = np.maximum(np.einsum("ij,ij->i", hook_stretch, self.fold), 0.0)  # fronts folded back, pushed
+        folding = folded > 0.0
+        force -= intact[:, None] * (shear_k * hook_stretch + (normal_k - shear_k)
+                                    * (stretch_normal[:, None] * self.normals + folded[:, None] * self.fold))
         depth = np.einsum("ij,ij->i", x - self.surface_points, self.normals)
         below = np.flatnonzero(depth < 0)
         force[below] -= p.surface_stiffness * depth[below, None] * self.normals[below]
@@ -165,6 +172,7 @@ class ReferenceStrip(Strip):
             normals_on = self.normals[on_surface]
             node_blocks[on_surface] += p.surface_stiffness * normals_on[:, :, None] * normals_on[:, None, :]
             node_blocks += (intact * (normal_k - shear_k))[:, None, None] * self.normals[:, :, None] * self.normals[:, None, :]
+            node_blocks += (intact * (normal_k - shear_k) * folding)[:, None, None] * self.fold[:, :, None] * self.fold[:, None, :]
             band += np.bincount(self._node_block_index.ravel(), weights=node_blocks[:, r, c].ravel(),
                                 minlength=self._band_size)
             band[self._main_diagonal] += diagonal

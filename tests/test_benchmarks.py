@@ -170,3 +170,23 @@ def test_a_low_angle_peel_in_the_clamp_costs_several_times_f90_and_does_not_dive
     assert low["outcome"] == right["outcome"] == "success"
     assert low["mean_force_N"] >= 3.0 * right["mean_force_N"]
     assert 15.0 < low["flap_angle_deg"] < 30.0 and 85.0 < right["flap_angle_deg"] < 92.0
+
+
+@pytest.mark.timeout(240)
+def test_the_peel_force_falls_from_90_to_180_degrees_with_the_fold_rule():
+    """Kendall: a flap folded back over the attached part peels cheapest, F(90) > F(120) > F(150) >
+    F(180). The membrane alone loads the front's hooks in shear at 180 degrees and gets it backwards;
+    the fold rule (``hook_fold_opening``, the default) opens them in peel."""
+    peel_test = _peel_test_module()
+    clamp = dict(grip_force=400.0, gripper_force_limit=3000.0)
+
+    def mean_force(theta, **model):
+        run = peel_test.steady_peel(theta, 0.015, 105, 300, (0.2, 0.8), leader=0.1, **clamp, **model)
+        assert run["outcome"] == "success"
+        return run["mean_force_N"]
+
+    forces = [mean_force(theta) for theta in (90.0, 120.0, 150.0, 180.0)]
+    assert all(a > b for a, b in zip(forces, forces[1:])), forces
+    assert forces[-1] < 0.6 * forces[0]  # Kendall: F(180) = F(90) / 2 for an inextensible strip
+    membrane = mean_force(180.0, hook_fold_opening=False)
+    assert membrane > forces[0]  # in shear the folded peel costs more than a 90-degree one

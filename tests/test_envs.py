@@ -347,26 +347,33 @@ def test_strip_steps_never_raise_the_step_energy():
         strip.break_hooks()
 
 
+@pytest.mark.parametrize("fold", [False, True], ids=["membrane", "fold_opening"])
 @pytest.mark.parametrize("geometry", [Geometry("flat"), Geometry("cylinder", radius=0.6),
                                       Geometry("flat", euler=(0.3, -0.2, 0.5))])
-def test_compiled_strip_step_matches_the_numpy_reference(geometry):
+def test_compiled_strip_step_matches_the_numpy_reference(geometry, fold):
     """The numba kernels compute the same linearised solve as the vectorised numpy/LAPACK reference:
     node positions, the handle's coupling wrench and stiffness, the linear response used by predict,
     and the hooks' damage. Jerky handle moves make the active set, the trust region and the line
     search all take part. (Compared solve by solve from the same state: over several solves a
     handle link at exactly its rest length may fall slack in one and taut in the other by rounding.)"""
-    params = ModelParams()
+    params = ModelParams(hook_fold_opening=fold)
     anchors, normals, surface = strip_layout(geometry, params)
     handle = handle_attachment_points(geometry, params)
     strips = [cls(anchors, normals, surface, handle, params.strip_params()) for cls in (Strip, ReferenceStrip)]
     rng = np.random.default_rng(1)
     compiled, reference = strips
+    # The handle drifts up (or, with fold_opening, back over the attached part, so fronts fold).
+    drift = (0.006 * compiled._along[0] + 0.002 * normals[0, 0] if fold
+             else np.array([0.0, 0.0, 0.004]) + 0.002 * normals[0, 0])
+    folded_steps = 0
     for k in range(60):
         scale = 0.03 if k % 3 == 0 else 0.002
-        handle = handle + rng.normal(size=3) * scale + np.array([0.0, 0.0, 0.004]) + 0.002 * normals[0, 0]
+        handle = handle + rng.normal(size=3) * scale + drift
+        compiled._update_fold(handle)
+        folded_steps += bool(compiled.fold.any())
         for _ in range(3):  # the first linearised solves of a strip step, each from the same state
             reference.positions, reference.attached = compiled.positions.copy(), compiled.attached.copy()
-            reference.damage = compiled.damage.copy()
+            reference.damage, reference.fold = compiled.damage.copy(), compiled.fold.copy()
             for strip in strips:
                 strip.solve_once(handle, handle.mean(0), 0.0049)
             np.testing.assert_allclose(compiled.positions, reference.positions, rtol=0, atol=1e-9)
@@ -381,6 +388,7 @@ def test_compiled_strip_step_matches_the_numpy_reference(geometry):
         np.testing.assert_allclose(compiled.damage, reference.damage, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(*broken)
     assert not compiled.attached[: 3 * params.rows].any()  # the pulls did peel
+    assert (folded_steps > 0) if fold else (folded_steps == 0)  # the fold law took part where it is on
 
 
 def _net_force(timestep) -> float:

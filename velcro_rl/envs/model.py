@@ -58,6 +58,9 @@ class ModelParams:
     hook_damage_onset: float = 0.5
     """Share of the break displacement where a node's hooks start to let go (``Strip.break_hooks``):
     the node's strength is ``onset * stiffness * break_length``, 4 N off the surface, 20 N in shear."""
+    hook_fold_opening: bool = True
+    """A flap folded back over the attached part opens the front's hooks in peel instead of shearing
+    them (``StripParams.fold_opening``; docs/simulator.md, "the fold"). False: the bare membrane."""
     link_stiffness: float = 1.2e5
     """N/m of each 2 cm in-plane link: 6 rows give the strip EA = 14.4 kN, a near-inextensible fabric."""
     surface_stiffness: float = 2.0e4
@@ -110,7 +113,8 @@ class ModelParams:
         return StripParams(link_stiffness=self.link_stiffness, hook_stiffness=self.hook_stiffness,
                            hook_shear_stiffness=self.hook_shear_stiffness, hook_break_length=self.hook_break_length,
                            hook_shear_break_length=self.hook_shear_break_length,
-                           hook_damage_onset=self.hook_damage_onset, surface_stiffness=self.surface_stiffness,
+                           hook_damage_onset=self.hook_damage_onset, fold_opening=self.hook_fold_opening,
+                           surface_stiffness=self.surface_stiffness,
                            node_mass=self.strip_mass / self.num_hooks, drag=self.strip_drag)
 
     @property

@@ -50,6 +50,12 @@ class StripParams:
     hook_damage_onset: float = 1.0
     """Share of the break displacement at which a node's hooks start to let go (a linear softening
     to nothing at the break displacement, see ``break_hooks``); 1: all at once."""
+    fold_opening: bool = False
+    """At the peel front, a push of the front toward the attached part (a flap folded back over it)
+    opens the front's hooks (``hook_stiffness``, ``hook_break_length``) instead of shearing them.
+    The membrane has no fold of its own: folded back at 180 degrees its pull on the front lies in the
+    surface plane. A real tape's fold levers its front off the surface, and its fabric cannot push
+    the attached part ahead, so the front's hooks open in peel (docs/simulator.md, the peel test)."""
     surface_stiffness: float = 2.0e4
     node_mass: float = 0.04 / 216
     drag: float = 0.01
@@ -109,6 +115,11 @@ class Strip:
         self.surface_points = np.asarray(surface_points, float).reshape(-1, 3).copy()
         a, b = self.link_nodes.T
         self.rest_lengths = np.linalg.norm(self.anchors[b] - self.anchors[a], axis=1)
+        # Unit tangent at each anchor along the strip, toward the far end (the attached part).
+        grid = self.anchors.reshape(self.columns, self.rows, 3)
+        along = np.gradient(grid, axis=0).reshape(-1, 3)
+        along -= np.einsum("ij,ij->i", along, self.normals)[:, None] * self.normals
+        self._along = np.ascontiguousarray(along / np.linalg.norm(along, axis=1, keepdims=True))
         self.handle_rest_lengths = np.linalg.norm(self.anchors[self.handle_nodes] - handle_points, axis=1)
         self.reset()
 
@@ -117,6 +128,7 @@ class Strip:
         self.positions = self.anchors.copy()
         self.attached = np.ones(self.num_nodes, bool)
         self.damage = np.zeros(self.num_nodes)  # share of each node's hooks already let go
+        self.fold = np.zeros((self.num_nodes, 3))  # fold tangent of each folded front node (zero elsewhere)
         self._handle_response = np.zeros((self._n, 6))  # d(node coordinates)/d(handle motion)
         self._handle_lever = 0.0
         self.last_passes = 0  # active-set passes of the last solve (a diagnostic)
@@ -130,6 +142,7 @@ class Strip:
         :attr:`last_iterations` says how many it took."""
         handle_points = np.ascontiguousarray(handle_points, float)
         handle_centre = np.ascontiguousarray(handle_centre, float)
+        self._update_fold(handle_points)
         previous = None
         for iteration in range(1, self.params.newton_iterations + 1):
             if not self.solve_once(handle_points, handle_centre, dt):
@@ -168,7 +181,7 @@ class Strip:
             self.positions, self.params.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
             self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.damage,
             self.anchors,
-            self.surface_points, self.normals, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness,
+            self.surface_points, self.normals, self.fold, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness,
             p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step,
             self._line_search_above, self._line_search_steps, positions, self._handle_response, stiffness, wrench,
             self._band)
@@ -191,7 +204,7 @@ class Strip:
             np.ascontiguousarray(x, float), np.ascontiguousarray(start, float), p.drag / dt, self._link_a,
             self._link_b, self.rest_lengths, self.handle_nodes, np.ascontiguousarray(handle_points, float),
             self.handle_rest_lengths, self.attached, self.damage, self.anchors, self.surface_points, self.normals,
-            p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness, p.surface_stiffness,
+            self.fold, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness, p.surface_stiffness,
             p.node_mass * p.gravity))
 
     def predict(self, handle_motion: np.ndarray) -> None:
@@ -220,9 +233,17 @@ class Strip:
         """
         p = self.params
         broken = np.empty(self.num_nodes, np.int64)
-        count = kernels.break_hooks(self.positions, self.anchors, self.normals, self.attached, self.damage,
+        count = kernels.break_hooks(self.positions, self.anchors, self.normals, self.fold, self.attached, self.damage,
                                     p.hook_break_length, p.hook_shear_break_length, p.hook_damage_onset, broken)
         return broken[:count]
+
+    def _update_fold(self, handle_points: np.ndarray) -> None:
+        """With ``fold_opening``, marks each front node (attached, its neighbour toward the handle let
+        go) where the flap folds back over the attached part (the flap's first link leans toward the
+        attached part: a peel angle over 90 degrees) with the strip's tangent there. Taken once per
+        strip step, from the positions it starts from."""
+        if self.params.fold_opening:
+            kernels.mark_folded_fronts(self.positions, self.attached, self._along, handle_points, self.rows, self.fold)
 
     @property
     def finite(self) -> bool:

@@ -158,8 +158,10 @@ def _add_spring_block(band, kd, p, q, tension, ux, uy, uz, length, stiffness, si
 # ------------------------------------------------------------------------------------ the step
 @njit(**_JIT)
 def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
-                attached, damage, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight):
-    """Energy whose minimiser is the backward Euler step from ``start`` (see ``Strip.step_energy``)."""
+                attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
+                weight):
+    """Energy whose minimiser is the backward Euler step from ``start`` (see ``Strip.step_energy``).
+    ``fold`` [N, 3]: at a front node, the unit tangent toward the attached part (zero elsewhere)."""
     e = 0.0
     for s in range(link_a.size):
         a, b = link_a[s], link_b[s]
@@ -173,15 +175,19 @@ def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, hand
     for i in range(x.shape[0]):
         depth = 0.0
         stretch_normal = 0.0
+        folded = 0.0
         intact = (1.0 - damage[i]) if attached[i] else 0.0  # share of the node's hooks still engaged
         for c in range(3):
             depth += (x[i, c] - surface_points[i, c]) * normals[i, c]
             if attached[i]:
                 e += 0.5 * intact * hook_shear_k * (x[i, c] - anchors[i, c]) ** 2
                 stretch_normal += (x[i, c] - anchors[i, c]) * normals[i, c]
+                folded += (x[i, c] - anchors[i, c]) * fold[i, c]
             e += 0.5 * drag_over_dt * (x[i, c] - start[i, c]) ** 2
         if attached[i]:  # hooks: hook_shear_k in every direction, hook_k along the normal
             e += 0.5 * intact * (hook_k - hook_shear_k) * stretch_normal * stretch_normal
+            if folded > 0.0:  # and along a front's fold (see strip_step)
+                e += 0.5 * intact * (hook_k - hook_shear_k) * folded * folded
         if depth < 0.0:
             e += 0.5 * surface_k * depth * depth
         e += weight * x[i, 2]
@@ -205,8 +211,8 @@ def solved_dofs(attached, rows, window_columns):
 
 @njit(**_JIT)
 def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
-               attached, damage, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
-               slack_tolerance, max_node_step, line_search_above, line_search_steps,
+               attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight,
+               drag, slack_tolerance, max_node_step, line_search_above, line_search_steps,
                out_positions, out_response, out_stiffness, out_wrench, band):
     """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
 
@@ -215,7 +221,10 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     nodes' linear response to each of the 6 handle motions) and returns the number of active-set
     passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
     ([3N, kd + 1] with ``kd = 3 * rows + 2``, ``rows = handle_nodes.size``), and ``out_positions``
-    must not be ``x`` (it is overwritten while ``x`` is still read). The physics is documented in
+    must not be ``x`` (it is overwritten while ``x`` is still read). ``fold`` [N, 3] is, at a front
+    node, the unit tangent toward the attached part (zero elsewhere): a front pushed that way, by a flap
+    folded back over the attached part, opens its hooks with ``hook_k`` instead of shearing them (the
+    sign of that push is taken at ``x``). The physics is documented in
     :class:`velcro_rl.envs.strip.Strip`.
     """
     nodes = x.shape[0]
@@ -251,6 +260,7 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         for c in range(3):
             force[3 * i + c] -= t * h_unit[r, c]
     depth = np.empty(nodes)
+    folding = np.zeros(nodes, np.bool_)  # front nodes pushed toward the attached part at x
     for i in range(nodes):
         force[3 * i + 2] -= weight
         d = 0.0
@@ -258,14 +268,20 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
             d += (x[i, c] - surface_points[i, c]) * normals[i, c]
         depth[i] = d
         stretch_normal = 0.0
+        folded = 0.0
         intact = (1.0 - damage[i]) if attached[i] else 0.0
         if attached[i]:
             for c in range(3):
                 stretch_normal += (x[i, c] - anchors[i, c]) * normals[i, c]
+                folded += (x[i, c] - anchors[i, c]) * fold[i, c]
+        folding[i] = folded > 0.0
+        if not folding[i]:
+            folded = 0.0
         for c in range(3):
             if attached[i]:
                 force[3 * i + c] -= intact * (hook_shear_k * (x[i, c] - anchors[i, c])
-                                              + (hook_k - hook_shear_k) * stretch_normal * normals[i, c])
+                                              + (hook_k - hook_shear_k) * (stretch_normal * normals[i, c]
+                                                                           + folded * fold[i, c]))
             if d < 0.0:
                 force[3 * i + c] -= surface_k * d * normals[i, c]
 
@@ -278,8 +294,10 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     delta = np.empty(ndof)
     positions = out_positions
     passes = 0
+    h_factored = h_active.copy()  # the handle links counted taut in the last factorisation
     for _ in range(4):
         passes += 1
+        h_factored[:] = h_active
         band[:] = 0.0
         for s in range(links):
             if active[s]:
@@ -297,6 +315,11 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
                 for r in range(3):
                     for c in range(r + 1):
                         band[3 * i + r, c - r + kd] += normal_k * normals[i, r] * normals[i, c]
+            if folding[i]:  # fold is orthogonal to the normal: the node keeps hook_k > 0 along it
+                fold_k = intact * (hook_k - hook_shear_k)
+                for r in range(3):
+                    for c in range(r + 1):
+                        band[3 * i + r, c - r + kd] += fold_k * fold[i, r] * fold[i, c]
             for c in range(3):
                 band[3 * i + c, kd] += drag_over_dt + intact * hook_shear_k
         if not banded_cholesky(band, n):
@@ -344,14 +367,14 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     scale = min(1.0, max_node_step / largest) if largest > 0.0 else 1.0
     if largest > line_search_above:
         energy0 = step_energy(x, x, 0.0, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
-                              attached, damage, anchors, surface_points, normals, link_k, hook_k, hook_shear_k, surface_k,
-                              weight)
+                              attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k,
+                              surface_k, weight)
         for _ in range(line_search_steps):
             positions[:] = x
             for j in range(n):
                 positions[j // 3, j % 3] += scale * delta[j]
             energy = step_energy(positions, x, drag_over_dt, link_a, link_b, rest, handle_nodes, handle_points,
-                                 handle_rest, attached, damage, anchors, surface_points, normals, link_k, hook_k,
+                                 handle_rest, attached, damage, anchors, surface_points, normals, fold, link_k, hook_k,
                                  hook_shear_k, surface_k, weight)
             if energy <= energy0 + 1e-4 * scale * slope:
                 break
@@ -379,8 +402,10 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         kg = np.zeros((3, 6))  # K_r G_r
         for i in range(3):
             for j in range(3):
+                # h_factored, not h_active: after the last pass the active set may have grown, and
+                # the condensation must match the factor it is solved with.
                 k_ij = _spring_block_entry(h_tension[r], h_length[r], link_k, h_unit[r, i], h_unit[r, j],
-                                           i == j) if h_active[r] else 0.0
+                                           i == j) if h_factored[r] else 0.0
                 for q in range(6):
                     kg[i, q] += k_ij * g[j, q]
         for p in range(6):
@@ -450,7 +475,27 @@ def predict(positions, response, motion, lever):
 
 
 @njit(**_JIT)
-def break_hooks(positions, anchors, normals, attached, damage, normal_break, shear_break, onset, out_broken):
+def mark_folded_fronts(positions, attached, along, handle_points, rows, out_fold):
+    """Writes ``out_fold`` [N, 3]: at each front node (attached, with its neighbour toward the handle
+    let go, or in the first column) whose flap leans toward the attached part (the link to that
+    neighbour, or to the handle's point, has a positive component along ``along``), the node's unit
+    tangent ``along``; zero elsewhere (see ``Strip._update_fold``)."""
+    out_fold[:] = 0.0
+    for i in range(positions.shape[0]):
+        first_column = i < rows
+        if not attached[i] or (not first_column and attached[i - rows]):
+            continue
+        lean = 0.0
+        for c in range(3):
+            behind = handle_points[i, c] if first_column else positions[i - rows, c]
+            lean += (behind - positions[i, c]) * along[i, c]
+        if lean > 0.0:
+            for c in range(3):
+                out_fold[i, c] = along[i, c]
+
+
+@njit(**_JIT)
+def break_hooks(positions, anchors, normals, fold, attached, damage, normal_break, shear_break, onset, out_broken):
     """Advances the hooks' damage from their displacements and breaks, for good, those fully let go;
     writes their indices into ``out_broken`` and returns how many.
 
@@ -458,20 +503,25 @@ def break_hooks(positions, anchors, normals, attached, damage, normal_break, she
     ``lam = sqrt((max(normal, 0) / normal_break)^2 + shear^2 / shear_break^2)``. Its hooks let go one
     after another between ``lam = onset`` and ``lam = 1``: ``damage`` (the share gone, never
     decreasing) becomes ``(lam - onset) / (1 - onset)``, and at ``lam >= 1`` the node is detached.
-    ``onset >= 1`` is the all-at-once snap.
+    ``onset >= 1`` is the all-at-once snap. At a front node (``fold`` [N, 3] nonzero, see
+    :func:`strip_step`) a displacement toward the attached part counts as opening, against
+    ``normal_break``.
     """
     count = 0
     for i in range(positions.shape[0]):
         if not attached[i]:
             continue
         normal = 0.0
+        folded = 0.0
         total = 0.0
         for c in range(3):
             d = positions[i, c] - anchors[i, c]
             normal += d * normals[i, c]
+            folded += d * fold[i, c]
             total += d * d
-        shear2 = max(total - normal * normal, 0.0)
-        lam = math.sqrt((max(normal, 0.0) / normal_break) ** 2 + shear2 / shear_break ** 2)
+        folded = max(folded, 0.0)
+        shear2 = max(total - normal * normal - folded * folded, 0.0)
+        lam = math.sqrt((max(normal, 0.0) ** 2 + folded * folded) / normal_break ** 2 + shear2 / shear_break ** 2)
         if lam >= 1.0:
             attached[i] = False
             damage[i] = 1.0
