@@ -18,13 +18,25 @@ tau: 8
 env:
   tau: ${tau}
 
-# The default experiment: sized for "beat open loop on test case 1 within 60 minutes" on a
-# 2-core CPU machine (train.max_minutes=60). The paper's own setting is experiment=paper.
+# The default experiment: sized for a 60-minute budget on a 2-core CPU machine
+# (train.max_minutes=60). The paper's own setting is experiment=paper. Measured on case 2 (README,
+# "Learning: touch matters"): a smaller tactile encoder than the authors' 234 / 512 (its LSTM was
+# most of the full agent's compute: 79 % of the no-force agent's decisions per minute instead of
+# 43 %), lr 1e-4, 4-step targets inside each sampled slice and a target copy every 100 updates
+# (with 1-step targets and a copy every 250, an hour's updates move a reward back ~40 decisions;
+# a peel takes ~80).
+agent:
+  qnet:
+    tactile_lstm_hidden: 64
+    tactile_hidden: 128
+optim:
+  lr: 1.0e-4
 replay:
   capacity: 50000
   batch_size: 32
 loss:
-  hard_period: 250
+  hard_period: 100
+  n_step: 4
 exploration:
   exp_episodes: 150.0
 train:

@@ -12,12 +12,15 @@ defaults:
 agent:
   qnet:
     norm: batch
+    tactile_lstm_hidden: 234  # the authors' encoder (the default experiment uses 64 / 128)
+    tactile_hidden: 512
 optim:
   name: rmsprop
   lr: 2.0e-5
 loss:
   gamma: 0.96
   hard_period: 1000
+  n_step: 1
 exploration:
   schedule: exponential
   exp_floor: 0.05
