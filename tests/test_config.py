@@ -66,6 +66,9 @@ def test_defaults(hydra_conf):
     assert cfg.optim.name == "rmsprop"
     assert cfg.logger.backend == "wandb" and cfg.logger.offline is True
     assert cfg.train.max_minutes == 60.0
+    # the default experiment's learner (README, "Learning: touch matters")
+    assert (cfg.agent.qnet.tactile_lstm_hidden, cfg.agent.qnet.tactile_hidden) == (64, 128)
+    assert cfg.optim.lr == pytest.approx(1e-4) and cfg.loss.n_step == 4 and cfg.loss.hard_period == 100
     # the composed config is the typed schema
     assert OmegaConf.get_type(cfg) is TrainConfig
 
@@ -82,6 +85,9 @@ def test_experiments_compose(hydra_conf, experiment):
     if experiment == "paper":
         assert cfg.env.name == "train" and cfg.optim.lr == pytest.approx(2e-5)
         assert cfg.train.total_episodes == 1500 and cfg.agent.qnet.norm == "batch"
+        # the authors' encoder and one-step targets, not the default experiment's
+        assert (cfg.agent.qnet.tactile_lstm_hidden, cfg.agent.qnet.tactile_hidden) == (234, 512)
+        assert cfg.loss.n_step == 1 and cfg.loss.hard_period == 1000
         # a command-line group choice still wins over the preset's
         assert _compose("experiment=paper", "env=case1").env.name == "case1"
     else:

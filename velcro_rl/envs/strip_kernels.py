@@ -161,7 +161,7 @@ def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, hand
                 attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
                 weight):
     """Energy whose minimiser is the backward Euler step from ``start`` (see ``Strip.step_energy``).
-    ``fold`` [N, 3]: at a front node, the unit tangent toward the attached part (zero elsewhere)."""
+    ``fold`` [N, 3]: at a folded front node, the unit tangent toward the attached part (zero elsewhere)."""
     e = 0.0
     for s in range(link_a.size):
         a, b = link_a[s], link_b[s]
