@@ -190,3 +190,4 @@ def test_the_peel_force_falls_from_90_to_180_degrees_with_the_fold_rule():
     assert forces[-1] < 0.6 * forces[0]  # Kendall: F(180) = F(90) / 2 for an inextensible strip
     membrane = mean_force(180.0, hook_fold_opening=False)
     assert membrane > forces[0]  # in shear the folded peel costs more than a 90-degree one
+    assert mean_force(90.0, hook_fold_opening=False) == forces[0]  # up to 90 degrees the rule never acts
