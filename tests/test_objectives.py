@@ -426,3 +426,76 @@ def test_one_step_of_n_step_targets_is_the_td_target():
     torch.testing.assert_close(long[1, 0], by_hand)
     with pytest.raises(ValueError, match="n_step"):
         DQNConfig(n_step=0)
+
+
+def _with_boundary(data: TensorDict, seed: int = 0) -> TensorDict:
+    """Add privileged boundary entries that depend on the slice's positions (learnable from them)."""
+    g = torch.Generator().manual_seed(seed)
+    B, T = data.shape
+    mix = torch.randn(6, 9, generator=g)
+    raw = data["position"] @ mix
+    normal = nn.functional.normalize(raw[..., 0:3], dim=-1)
+    direction = nn.functional.normalize(raw[..., 3:6], dim=-1)
+    data.set("boundary_normal", normal)
+    data.set("boundary_direction", direction)
+    data.set("boundary_point", 0.05 * torch.tanh(raw[..., 6:9]))
+    return data
+
+
+def test_boundary_auxiliary_adds_a_loss_that_training_lowers():
+    torch.manual_seed(0)
+    q = small_q()
+    data, _, _ = collected_episode(q, B=4, T=6, seed=3)
+    data = _with_boundary(data)
+    plain, _ = make_loss(q, DQNConfig(hard_period=10_000))
+    loss, updater = make_loss(q, DQNConfig(hard_period=10_000, aux_boundary_weight=2.0))
+    out_plain, out = plain(data.clone()), loss(data.clone())
+    # the TD part is the same; the auxiliary term is added on top, with its weight
+    torch.testing.assert_close(out["loss"] - out["aux_loss"], out_plain["loss"])
+    assert out["aux_loss"] > 0
+    head = dict(loss.auxiliary.named_parameters())
+    assert all(p is not None for p in head.values())
+    assert {id(p) for p in loss.auxiliary.parameters()} <= {id(p) for p in loss.parameters()}
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    first = out["aux_loss"].item()
+    for _ in range(60):
+        out = loss(data.clone())
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        updater.step()
+    assert out["aux_loss"].item() < 0.3 * first
+    # its gradient reaches the Q-network (the memory it shapes), not only the head: the network's
+    # gradient differs from the TD loss's alone
+    def net_grad(module):
+        module.zero_grad()
+        module(data.clone())["loss"].backward()
+        return torch.cat([p.grad.reshape(-1) for n, p in module.named_parameters()
+                          if n.startswith("value_network_params") and p.grad is not None])
+
+    assert not torch.allclose(net_grad(loss), net_grad(plain))
+
+
+def test_boundary_auxiliary_is_excluded_on_padding_and_burn_in():
+    torch.manual_seed(0)
+    q = small_q()
+    data, _, _ = collected_episode(q, B=2, T=6, seed=4)
+    data = _with_boundary(data)
+    data["is_init"][:] = False  # rows start mid-episode: the burn-in steps are excluded
+    loss, _ = make_loss(q, DQNConfig(burn_in=2, aux_boundary_weight=1.0))
+    base = loss(data.clone())["aux_loss"]
+    spoiled = data.clone()
+    spoiled["boundary_point"][:, :2] = 1e3  # only the burn-in steps change
+    torch.testing.assert_close(loss(spoiled)["aux_loss"], base)
+    spoiled["boundary_point"][:, 3] = 1e3  # a trained step changes the loss
+    assert loss(spoiled)["aux_loss"] > 10 * base
+
+
+def test_boundary_auxiliary_without_privileged_entries_names_them():
+    q = small_q()
+    data, _, _ = collected_episode(q, B=2, T=4, seed=5)
+    loss, _ = make_loss(q, DQNConfig(aux_boundary_weight=1.0))
+    with pytest.raises(KeyError, match="privileged=True"):
+        loss(data)
+    with pytest.raises(ValueError, match="aux_boundary_weight"):
+        DQNConfig(aux_boundary_weight=-1.0)

@@ -230,3 +230,19 @@ def test_one_training_iteration_real_simulator(tmp_path, agent, tau, obs, env, l
     n = summary["counters"]
     assert n["frames"] == 20 and n["updates"] >= 1 and n["episodes"] >= 2
     assert summary["last_eval"]["episodes"] == 1
+
+
+def test_boundary_auxiliary_trains_on_the_real_simulator(tmp_path):
+    """loss.aux_boundary_weight > 0: the training env reports the boundary and the auxiliary loss is logged."""
+    import math
+
+    from velcro_rl.train import train
+
+    real = [o for o in TINY if not o.startswith(("env_factory=", "+env.task_kwargs.time_limit"))]
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        cfg = compose("train", overrides=["env=case2", "logger=csv", *real, "+env.task_kwargs.max_actions=6",
+                                          "loss.aux_boundary_weight=1.0"])
+    summary = train(cfg, run_dir=tmp_path)
+    assert summary["counters"]["updates"] >= 1
+    aux = read_csv_scalars(tmp_path / "logs")["train/aux_loss"]
+    assert aux and all(math.isfinite(v) and v > 0 for _, v in aux)

@@ -232,6 +232,11 @@ class Trainer:
         self.explore_cfg = to_dataclass(ExplorationConfig, c.exploration)
         self.loss_cfg = to_dataclass(DQNConfig, c.loss)
         self.replay_cfg = to_dataclass(ReplayConfig, c.replay)
+        if self.loss_cfg.aux_boundary_weight > 0:
+            # the auxiliary head regresses the simulator's boundary: the training env must report it
+            # (privileged entries; the policy never reads them, evaluation envs do not get them)
+            kwargs = {**self.env_cfg.task_kwargs, "privileged": True}
+            self.env_cfg = dataclasses.replace(self.env_cfg, task_kwargs=kwargs)
 
     def build(self) -> None:
         """Construct env, networks, loss, replay, optimiser, logger and collector (and resume)."""
@@ -518,16 +523,14 @@ class Trainer:
             self._nonfinite_in_row = 0
             self.optimizer.step()
             self.target_updater.step()
-            if hasattr(self.replay, "update_priority") and "td_error" in sample.keys():
-                try:
-                    self.replay.update_priority(sample)
-                except Exception:  # noqa: BLE001 - uniform samplers have no priorities
-                    pass
+            self.replay.update_priority(sample)  # a no-op for a uniform buffer
             self.counters["updates"] += 1
             stats["loss"].append(float(loss.detach()))
             stats["td_error"].append(float(out["td_error"]))
             stats["q_value"].append(float(out["q_value"]))
             stats["grad_norm"].append(float(gn))
+            if "aux_loss" in out.keys():
+                stats.setdefault("aux_loss", []).append(float(out["aux_loss"]))
         metrics = {f"train/{k}": sum(v) / len(v) for k, v in stats.items() if v}
         metrics["train/skipped_updates"] = float(self.counters["skipped_updates"])
         limit = int(c.train.skip_nonfinite)

@@ -29,6 +29,10 @@ class DQNConfig:
         n_step: decisions of one sampled slice summed before bootstrapping (1 = one-step TD). A
             1-step target moves a reward back one decision per target copy: with ``hard_period`` 250
             and ~10k updates an hour, ~40 decisions, short of an 80-decision peel.
+        aux_boundary_weight: weight of an auxiliary loss that regresses the true peeling boundary
+            (normal, direction, point: privileged, seen only in training) from the decision LSTM's
+            output (``velcro_rl.objectives.boundary_aux``). 0 = off (the paper). The trainer then makes
+            its training env with ``privileged=True``; the policy's inputs do not change.
     """
 
     gamma: float = 0.96
@@ -40,6 +44,7 @@ class DQNConfig:
     clipped_double_q: bool = False
     loss: str = "huber"
     n_step: int = 1
+    aux_boundary_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.target_update not in TARGET_UPDATES:
@@ -52,5 +57,7 @@ class DQNConfig:
             raise ValueError("DQNConfig.soft_tau must be in (0, 1]")
         if not isinstance(self.n_step, int) or isinstance(self.n_step, bool) or self.n_step < 1:
             raise ValueError(f"DQNConfig.n_step must be a positive integer, got {self.n_step!r}")
+        if not self.aux_boundary_weight >= 0.0:
+            raise ValueError(f"DQNConfig.aux_boundary_weight must be >= 0, got {self.aux_boundary_weight!r}")
         if self.hard_period < 1 or self.burn_in < 0:
             raise ValueError("DQNConfig: hard_period must be >= 1 and burn_in >= 0")

@@ -6,6 +6,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.objectives import HardUpdate, SoftUpdate
 from torchrl.objectives.utils import TargetNetUpdater
 
+from velcro_rl.objectives.boundary_aux import BoundaryAuxiliary
 from velcro_rl.objectives.config import DQNConfig
 from velcro_rl.objectives.sequence_dqn import SequenceDQNLoss
 
@@ -32,6 +33,9 @@ def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None) -> tuple[Seq
     Feed the loss ``[B, T]`` slices (``SequenceReplay.sample()``).
     """
     cfg = cfg or DQNConfig()
+    auxiliary, feature_key = None, "q_memory"
+    if cfg.aux_boundary_weight > 0:
+        auxiliary, feature_key = _boundary_auxiliary(qnet, cfg.aux_boundary_weight)
     loss = SequenceDQNLoss(
         qnet,
         gamma=cfg.gamma,
@@ -40,5 +44,19 @@ def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None) -> tuple[Seq
         clipped_double_q=cfg.clipped_double_q,
         loss_function=cfg.loss,
         n_step=cfg.n_step,
+        auxiliary=auxiliary,
+        feature_key=feature_key,
     )
     return loss, make_target_updater(loss, cfg)
+
+
+def _boundary_auxiliary(qnet: TensorDictModule, weight: float) -> tuple[BoundaryAuxiliary, str]:
+    """The boundary head for a ``velcro_rl.modules.QNetwork``: on its decision LSTM, or its trunk if reactive."""
+    from velcro_rl.modules.qnet import Q_EMBEDDING, Q_MEMORY
+
+    qcfg = getattr(qnet, "cfg", None)
+    if qcfg is None:
+        raise TypeError("loss.aux_boundary_weight > 0 needs a velcro_rl QNetwork (build_q_network)")
+    if qcfg.recurrent:
+        return BoundaryAuxiliary(qcfg.lstm_hidden, weight), Q_MEMORY
+    return BoundaryAuxiliary(qcfg.mlp_hidden[-1], weight), Q_EMBEDDING

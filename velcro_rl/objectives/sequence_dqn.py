@@ -59,6 +59,9 @@ class SequenceDQNLoss(LossModule):
       short, padded episodes still contribute. Steps with ``"valid"`` False (padding) are excluded.
     * ``clipped_double_q``: a second online network (and target); both regress on
       ``r + gamma^k (1 - term) min_i Q_i_target(s', a_i*)``.
+    * ``auxiliary`` (optional, :class:`~velcro_rl.objectives.boundary_aux.BoundaryAuxiliary`): a head
+      on the online network's ``feature_key`` (the decision LSTM's output) regresses the privileged
+      peeling boundary at the same steps the TD loss uses; its loss is added to ``"loss"``.
 
     Assumption: inside a row, an episode may end before the last valid step only by termination (the
     replay never produces rows crossing episodes); a mid-row truncation raises ``ValueError``.
@@ -79,6 +82,8 @@ class SequenceDQNLoss(LossModule):
         loss_function: ``"huber"`` or ``"l2"``.
         n_step: decisions summed before bootstrapping, inside the slice (``n_step_td_target``).
         value_network2: second network for ``clipped_double_q`` (default: a re-initialised deep copy).
+        auxiliary: optional boundary-prediction head and loss (its parameters are this module's).
+        feature_key: the network's intermediate entry the auxiliary head reads (``"q_memory"``).
     """
 
     @dataclass
@@ -113,6 +118,8 @@ class SequenceDQNLoss(LossModule):
         loss_function: str = "huber",
         value_network2: TensorDictModule | None = None,
         n_step: int = 1,
+        auxiliary: nn.Module | None = None,
+        feature_key: str = "q_memory",
     ):
         super().__init__()
         if loss_function not in ("huber", "l2"):
@@ -126,6 +133,8 @@ class SequenceDQNLoss(LossModule):
         if int(n_step) < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
         self.n_step = int(n_step)
+        self.auxiliary = auxiliary
+        self.feature_key = feature_key
         self.register_buffer("gamma", torch.tensor(float(gamma)))
         self.convert_to_functional(value_network, "value_network", create_target_params=True)
         self._networks = ["value_network"]
@@ -166,22 +175,33 @@ class SequenceDQNLoss(LossModule):
                 out[key] = torch.cat([h[:, :1], torch.where(cond, shifted, torch.zeros_like(shifted))], dim=1)
         return TensorDict(out, batch_size=[B, T + 1], device=td.device)
 
-    def _action_values(self, name: str, params: TensorDictParams, seq: TensorDict, grad: bool) -> torch.Tensor:
-        """Run network ``name`` with ``params`` over ``seq`` (``[B, T + 1]``) -> ``[B, T + 1, A]``.
+    def _action_values(
+        self, name: str, params: TensorDictParams, seq: TensorDict, grad: bool, features: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Run network ``name`` with ``params`` over ``seq`` (``[B, T + 1]``).
 
+        Returns ``[B, T + 1, A]`` action values and, with ``features``, the network's
+        ``feature_key`` entry ``[B, T + 1, width]`` (else ``None``).
         With ``grad`` and burn-in, the first ``burn_in`` steps run as a separate chunk whose final state
         seeds the rest; the state is detached for rows that start mid-episode (no gradient into the
         burn-in) and kept attached for rows that start an episode (their state is exact, see forward).
         """
         net = getattr(self, name)
         key = self.tensor_keys.action_value
+
+        def pick(*outs: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+            values = torch.cat([o[key] for o in outs], dim=1)
+            if not features:
+                return values, None
+            return values, torch.cat([o[self.feature_key] for o in outs], dim=1)
+
         with params.to_module(net, preserve_module_state=False):
             if not grad:
                 with torch.no_grad():
-                    return net(seq.clone(False))[key]
+                    return pick(net(seq.clone(False)))
             b = self._burn_in
             if b == 0:
-                return net(seq.clone(False))[key]
+                return pick(net(seq.clone(False)))
             warm = net(seq[:, :b].clone(False))
             rest = seq[:, b:].clone(False)
             starts_episode = seq.get(self.tensor_keys.is_init)[:, 0].reshape(-1)
@@ -194,7 +214,7 @@ class SequenceDQNLoss(LossModule):
                 # a row whose episode (re)starts exactly after the burn-in keeps its stored state
                 h[:, 0] = torch.where(restart.view(shape), h[:, 0], final)
                 rest.set(in_key, h)
-            return torch.cat([warm[key], net(rest)[key]], dim=1)
+            return pick(warm, net(rest))
 
     @property
     def _burn_in(self) -> int:
@@ -223,9 +243,12 @@ class SequenceDQNLoss(LossModule):
 
         seq = self._sequence(td, valid)
         next_values, chosen = [], []
-        for name in self._networks:
-            q = self._action_values(name, getattr(self, name + "_params"), seq, grad=True)
-            q_tgt = self._action_values(name, getattr(self, "target_" + name + "_params"), seq, grad=False)
+        memory = None
+        for i, name in enumerate(self._networks):
+            want = self.auxiliary is not None and i == 0
+            q, feat = self._action_values(name, getattr(self, name + "_params"), seq, grad=True, features=want)
+            memory = feat if want else memory
+            q_tgt, _ = self._action_values(name, getattr(self, "target_" + name + "_params"), seq, grad=False)
             chosen.append((q[:, :T] * action).sum(-1, keepdim=True))
             selector = q[:, 1:].detach() if self.double_dqn else q_tgt[:, 1:]
             a_star = selector.argmax(-1, keepdim=True)
@@ -249,6 +272,11 @@ class SequenceDQNLoss(LossModule):
             else:
                 elem = F.mse_loss(c, target, reduction="none")
             loss = loss + (elem * weight).sum() / denom
+        extra = {}
+        if self.auxiliary is not None:
+            aux = self.auxiliary(memory[:, :T], td, mask)
+            loss = loss + aux
+            extra["aux_loss"] = aux.detach()
         delta = (chosen[0] - target).detach()
         td.set(keys.priority, delta.abs() * mask)
         td.set("td_target", target)
@@ -259,6 +287,7 @@ class SequenceDQNLoss(LossModule):
                 "td_error": ((delta.abs() * mask).sum() / denom),
                 "q_value": ((chosen[0].detach() * mask).sum() / denom),
                 "target_value": ((target * mask).sum() / denom),
+                **extra,
             },
             batch_size=[],
         )
