@@ -7,13 +7,12 @@ simulator, ``velcro_rl.envs.load`` (imported at module level, so a broken simula
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import ParallelEnv, TransformedEnv
+from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 from torchrl.modules import LSTMModule
 

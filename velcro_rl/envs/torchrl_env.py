@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 import torch
 from dm_control.rl import control
-from tensordict import TensorDictBase
 from torchrl.envs import (
     Compose,
     DoubleToFloat,
