@@ -457,14 +457,15 @@ def test_boundary_auxiliary_adds_a_loss_that_training_lowers():
     assert all(p is not None for p in head.values())
     assert {id(p) for p in loss.auxiliary.parameters()} <= {id(p) for p in loss.parameters()}
     opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
-    first = out["aux_loss"].item()
+    first, first_deg = out["aux_loss"].item(), out["aux_direction_deg"].item()
+    assert 0 < first_deg < 180 and out["aux_point_cm"] > 0
     for _ in range(60):
         out = loss(data.clone())
         opt.zero_grad()
         out["loss"].backward()
         opt.step()
         updater.step()
-    assert out["aux_loss"].item() < 0.3 * first
+    assert out["aux_loss"].item() < 0.3 * first and out["aux_direction_deg"].item() < 0.5 * first_deg
     # its gradient reaches the Q-network (the memory it shapes), not only the head: the network's
     # gradient differs from the TD loss's alone
     def net_grad(module):

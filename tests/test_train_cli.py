@@ -244,5 +244,7 @@ def test_boundary_auxiliary_trains_on_the_real_simulator(tmp_path):
                                           "loss.aux_boundary_weight=1.0"])
     summary = train(cfg, run_dir=tmp_path)
     assert summary["counters"]["updates"] >= 1
-    aux = read_csv_scalars(tmp_path / "logs")["train/aux_loss"]
+    logged = read_csv_scalars(tmp_path / "logs")
+    aux = logged["train/aux_loss"]
     assert aux and all(math.isfinite(v) and v > 0 for _, v in aux)
+    assert all(0 <= v <= 180 for _, v in logged["train/aux_direction_deg"])

@@ -73,7 +73,8 @@ class SequenceDQNLoss(LossModule):
     states. Writes into the input (all ``[B, T, 1]``, detached): ``"td_error"`` (``|delta|``, 0 where
     excluded; for priorities), ``"td_target"`` and ``"q_value"`` (``Q(s_t, a_t)``, first network).
     Returns a TensorDict with ``"loss"`` (optimise this) and the masked means ``"td_error"``,
-    ``"q_value"``, ``"target_value"`` (detached diagnostics).
+    ``"q_value"``, ``"target_value"`` (detached diagnostics); with ``auxiliary`` also ``"aux_loss"``
+    and the head's mean errors ``"aux_normal_deg"``, ``"aux_direction_deg"``, ``"aux_point_cm"``.
 
     Args:
         value_network: Q-network TensorDict module writing ``"action_value"`` ``[..., A]``.
@@ -277,6 +278,8 @@ class SequenceDQNLoss(LossModule):
             aux = self.auxiliary(memory[:, :T], td, mask)
             loss = loss + aux
             extra["aux_loss"] = aux.detach()
+            errors = self.auxiliary.errors(memory[:, :T].detach(), td, mask)
+            extra.update({k: torch.tensor(v) for k, v in errors.items()})
         delta = (chosen[0] - target).detach()
         td.set(keys.priority, delta.abs() * mask)
         td.set("td_target", target)
