@@ -652,9 +652,15 @@ def main(argv=None) -> dict:
 
     import dataclasses
 
-    params = {"task": dataclasses.asdict(TaskParams()), "model": dataclasses.asdict(ModelParams())}
+    # the parameters in effect: the defaults with this run's --set overrides (as load() splits them)
+    task_fields = {f.name for f in dataclasses.fields(TaskParams)}
+    model_fields = {f.name for f in dataclasses.fields(ModelParams)}
+    params = {
+        "task": dataclasses.asdict(TaskParams(**{k: v for k, v in args.overrides.items() if k in task_fields})),
+        "model": dataclasses.asdict(ModelParams(**{k: v for k, v in args.overrides.items() if k in model_fields})),
+    }
     print(f"velcro fidelity benchmark: sections {args.only}, episodes {args.episodes}, quick {args.quick}")
-    print(f"task defaults {params['task']}")
+    print(f"task parameters {params['task']}")
     results, timings = {}, {}
     runners = {"baselines": run_baselines, "void": run_void, "cone": run_cone, "ambiguity": run_ambiguity}
     for section in SECTIONS:

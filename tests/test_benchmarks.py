@@ -191,3 +191,12 @@ def test_the_peel_force_falls_from_90_to_180_degrees_with_the_fold_rule():
     membrane = mean_force(180.0, hook_fold_opening=False)
     assert membrane > forces[0]  # in shear the folded peel costs more than a 90-degree one
     assert mean_force(90.0, hook_fold_opening=False) == forces[0]  # up to 90 degrees the rule never acts
+
+
+@pytest.mark.timeout(60)
+def test_fidelity_records_the_parameters_in_effect(tmp_path):
+    """``--set`` overrides appear in the JSON's ``params`` record, not only the dataclass defaults."""
+    result = _run("fidelity.py", "--out", str(tmp_path), "--only", "ambiguity",
+                  "--set", "grip_force=110", "--set", "max_actions=60")
+    assert result["overrides"] == {"grip_force": 110, "max_actions": 60}
+    assert result["params"]["model"]["grip_force"] == 110 and result["params"]["task"]["max_actions"] == 60
