@@ -648,17 +648,13 @@ def main(argv=None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     machine = machine_info()  # at the start: the commit being measured
-    from velcro_rl.envs import ModelParams, TaskParams
-
     import dataclasses
 
-    # the parameters in effect: the defaults with this run's --set overrides (as load() splits them)
-    task_fields = {f.name for f in dataclasses.fields(TaskParams)}
-    model_fields = {f.name for f in dataclasses.fields(ModelParams)}
-    params = {
-        "task": dataclasses.asdict(TaskParams(**{k: v for k, v in args.overrides.items() if k in task_fields})),
-        "model": dataclasses.asdict(ModelParams(**{k: v for k, v in args.overrides.items() if k in model_fields})),
-    }
+    from velcro_rl.envs.registry import split_params
+
+    # the parameters in effect: the defaults with this run's --set overrides, split as load() splits them
+    task_params, model_params = split_params(**args.overrides)
+    params = {"task": dataclasses.asdict(task_params), "model": dataclasses.asdict(model_params)}
     print(f"velcro fidelity benchmark: sections {args.only}, episodes {args.episodes}, quick {args.quick}")
     print(f"task parameters {params['task']}")
     results, timings = {}, {}

@@ -529,8 +529,8 @@ class Trainer:
             stats["td_error"].append(float(out["td_error"]))
             stats["q_value"].append(float(out["q_value"]))
             stats["grad_norm"].append(float(gn))
-            for key in ("aux_loss", "aux_normal_deg", "aux_direction_deg", "aux_point_cm"):
-                if key in out.keys():  # the boundary auxiliary's loss and errors (loss.aux_boundary_weight)
+            for key in out.keys():  # the boundary auxiliary's loss and errors (loss.aux_boundary_weight)
+                if key.startswith("aux_"):
                     stats.setdefault(key, []).append(float(out[key]))
         metrics = {f"train/{k}": sum(v) / len(v) for k, v in stats.items() if v}
         metrics["train/skipped_updates"] = float(self.counters["skipped_updates"])

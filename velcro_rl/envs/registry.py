@@ -53,10 +53,19 @@ def load(name_or_geometry: str | GeometrySource, seed=None, **kwargs) -> control
         geometry = DISTRIBUTIONS[name_or_geometry]
     else:
         geometry = name_or_geometry
+    task_params, model_params = split_params(**kwargs)
+    return make_environment(geometry, task_params, model_params, seed=seed)
+
+
+def split_params(**kwargs) -> tuple[TaskParams, ModelParams]:
+    """``(TaskParams, ModelParams)`` from keyword overrides of either, as :func:`load` uses them.
+
+    An unknown name raises ``ValueError`` listing the valid ones.
+    """
     unknown = set(kwargs) - _TASK_FIELDS - _MODEL_FIELDS
     if unknown:
         raise ValueError(f"unknown parameter(s) {sorted(unknown)}; task parameters: {sorted(_TASK_FIELDS)}, "
                          f"model parameters: {sorted(_MODEL_FIELDS)}")
     task_params = TaskParams(**{k: v for k, v in kwargs.items() if k in _TASK_FIELDS})
     model_params = ModelParams(**{k: v for k, v in kwargs.items() if k in _MODEL_FIELDS})
-    return make_environment(geometry, task_params, model_params, seed=seed)
+    return task_params, model_params

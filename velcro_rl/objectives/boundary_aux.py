@@ -57,22 +57,21 @@ class BoundaryAuxiliary(nn.Module):
             [td.get(BOUNDARY_NORMAL), td.get(BOUNDARY_DIRECTION), td.get(BOUNDARY_POINT) * POINT_SCALE], dim=-1
         ).to(torch.float32)
 
-    def forward(self, memory: torch.Tensor, td: TensorDictBase, mask: torch.Tensor) -> torch.Tensor:
-        """Weighted mean squared error over the steps where ``mask`` ``[B, T, 1]`` is 1.
+    def forward(self, memory: torch.Tensor, td: TensorDictBase, mask: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """``(loss, errors)`` over the steps where ``mask`` ``[B, T, 1]`` is 1.
 
         ``memory`` ``[B, T, width]``: the network's feature at the slice's own steps ``s_0..s_{T-1}``.
+        ``loss``: the weighted mean squared error. ``errors`` (detached floats): the mean angle errors
+        of normal and direction, ``"aux_normal_deg"`` and ``"aux_direction_deg"``, and the point error
+        ``"aux_point_cm"``.
         """
-        pred = self.head(memory)
-        err = F.mse_loss(pred, self.targets(td), reduction="none").mean(-1, keepdim=True)
-        return self.weight * (err * mask).sum() / mask.sum().clamp(min=1.0)
+        pred, tgt = self.head(memory), self.targets(td)
+        err = F.mse_loss(pred, tgt, reduction="none").mean(-1, keepdim=True)
+        loss = self.weight * (err * mask).sum() / mask.sum().clamp(min=1.0)
+        return loss, self._errors(pred.detach(), tgt, mask.squeeze(-1).bool())
 
-    @torch.no_grad()
-    def errors(self, memory: torch.Tensor, td: TensorDictBase, mask: torch.Tensor) -> dict[str, float]:
-        """Masked mean angle errors (degrees) of normal and direction and the point error (cm)."""
-        pred = self.head(memory)
-        tgt = self.targets(td)
-        m = mask.squeeze(-1).bool()
-
+    @staticmethod
+    def _errors(pred: torch.Tensor, tgt: torch.Tensor, m: torch.Tensor) -> dict[str, float]:
         def angle(a: torch.Tensor, b: torch.Tensor) -> float:
             cos = F.cosine_similarity(a[m], b[m], dim=-1).clamp(-1.0, 1.0)
             return float(torch.rad2deg(torch.acos(cos)).mean()) if cos.numel() else float("nan")

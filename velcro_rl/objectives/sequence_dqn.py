@@ -275,10 +275,9 @@ class SequenceDQNLoss(LossModule):
             loss = loss + (elem * weight).sum() / denom
         extra = {}
         if self.auxiliary is not None:
-            aux = self.auxiliary(memory[:, :T], td, mask)
+            aux, errors = self.auxiliary(memory[:, :T], td, mask)
             loss = loss + aux
             extra["aux_loss"] = aux.detach()
-            errors = self.auxiliary.errors(memory[:, :T].detach(), td, mask)
             extra.update({k: torch.tensor(v) for k, v in errors.items()})
         delta = (chosen[0] - target).detach()
         td.set(keys.priority, delta.abs() * mask)
