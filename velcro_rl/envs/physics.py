@@ -365,6 +365,11 @@ class VelcroPhysics(engine.Physics):
         """[3] world position of the gripper's grasp point."""
         return self.data.site_xpos[self._grasp_site].copy()
 
+    def palm_heading(self) -> float:
+        """Yaw (rad, about +z from +x) of the palm's x axis, which the grasp aligns with the strip's heading."""
+        x_axis = self.data.xmat[self._palm_body].reshape(3, 3)[:, 0]
+        return float(np.arctan2(x_axis[1], x_axis[0]))
+
     def gripper_pose(self) -> np.ndarray:
         """[6] gripper position (m) and orientation deviation (its three hinge angles, rad)."""
         return np.concatenate([self.gripper_position(), self.data.qpos[self._hinge_qpos]])

@@ -12,7 +12,7 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
-from velcro_rl.envs import spec
+from velcro_rl.envs import frames, spec
 from velcro_rl.envs.geometry import Geometry, GeometryDistribution
 from velcro_rl.envs.physics import VelcroPhysics
 
@@ -36,6 +36,9 @@ class TaskParams:
       privileged: add the true peeling boundary to the observations [False].
       camera_size: side (pixels) of the fixed camera's RGB-D image added to the observations as
         ``rgbd`` [4, size, size] (vision-greedy); 0 = no camera [0].
+      grasp_frame: express observations and action indices in the grasp-aligned frame, the world
+        turned by the quarter turns that bring the palm's heading within 45 degrees of +x
+        (``velcro_rl.envs.frames``). False: the world frame [False].
     """
 
     delta: float = 0.015
@@ -46,6 +49,7 @@ class TaskParams:
     max_actions: int = 200
     privileged: bool = False
     camera_size: int = 0
+    grasp_frame: bool = False
 
     def __post_init__(self):
         for name in ("delta", "action_duration"):
@@ -61,8 +65,11 @@ class TaskParams:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"TaskParams.{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.privileged, bool):
-            raise ValueError(f"TaskParams.privileged must be a bool, got {self.privileged!r}")
+        for name in ("privileged", "grasp_frame"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TaskParams.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.grasp_frame and self.camera_size:
+            raise ValueError("TaskParams: grasp_frame does not turn the camera image; use one or the other")
         if self.timestep > 0.02:
             raise ValueError(
                 f"TaskParams: action_duration / (num_samples * steps_per_sample) = {self.timestep:.4f} s "
@@ -105,6 +112,8 @@ class VelcroPeel(base.Task):
         self._reward = 0.0
         self._tactile = np.zeros((params.num_samples, spec.TACTILE_CHANNELS))
         self._observers: list = []
+        self.frame_turns = 0
+        """Quarter turns from the world to the observation frame this episode (0 unless ``grasp_frame``)."""
 
     def reseed(self, seed=None) -> None:
         """Restart the geometry draws from ``seed`` (None: fresh OS entropy); the next reset uses it."""
@@ -119,7 +128,7 @@ class VelcroPeel(base.Task):
 
     @property
     def tactile(self) -> np.ndarray:
-        """The last move's tactile samples ``[num_samples, 12]`` (a copy)."""
+        """The last move's tactile samples ``[num_samples, 12]``, world frame (a copy)."""
         return self._tactile.copy()
 
     def _notify(self, physics) -> None:
@@ -137,13 +146,14 @@ class VelcroPeel(base.Task):
         self._tactile = np.zeros((self.params.num_samples, spec.TACTILE_CHANNELS))
         if not physics.holding():
             raise RuntimeError(f"the gripper failed to grasp the tab for {self.geometry}")
+        self.frame_turns = frames.heading_turns(physics.palm_heading()) if self.params.grasp_frame else 0
         self._notify(physics)
 
     def before_step(self, action, physics: VelcroPhysics) -> None:
         value = np.asarray(action).reshape(-1)
         if value.size != 1 or value[0] != int(value[0]) or not 0 <= int(value[0]) < spec.NUM_ACTIONS:
             raise ValueError(f"action must be an integer in [0, {spec.NUM_ACTIONS}), got {action!r}")
-        direction = np.asarray(spec.ACTION_DIRECTIONS[int(value[0])])
+        direction = np.asarray(spec.ACTION_DIRECTIONS[frames.world_action(int(value[0]), self.frame_turns)])
         physics.begin_move(self.params.delta * direction, self.params.steps_per_action)
 
     def after_step(self, physics: VelcroPhysics) -> None:
@@ -183,8 +193,8 @@ class VelcroPeel(base.Task):
     # -------------------------------------------------------------------------------- outputs
     def get_observation(self, physics: VelcroPhysics):
         obs = collections.OrderedDict()
-        obs[spec.TACTILE] = self._tactile.copy()
-        obs[spec.POSITION] = np.nan_to_num(physics.gripper_pose())
+        obs[spec.TACTILE] = frames.tactile_to_frame(self._tactile, self.frame_turns)
+        obs[spec.POSITION] = frames.pose_to_frame(np.nan_to_num(physics.gripper_pose()), self.frame_turns)
         status = np.zeros(4)
         status[spec.STATUS_SUCCESS] = self.outcome == spec.Outcome.SUCCESS
         status[spec.STATUS_LOST_HOLD] = self.outcome == spec.Outcome.LOST_HOLD
@@ -193,9 +203,9 @@ class VelcroPeel(base.Task):
         obs[spec.STATUS] = status
         if self.params.privileged:
             point, normal, direction = physics.peeling_boundary()
-            obs[spec.BOUNDARY_POINT] = point
-            obs[spec.BOUNDARY_NORMAL] = normal
-            obs[spec.BOUNDARY_DIRECTION] = direction
+            obs[spec.BOUNDARY_POINT] = frames.to_frame(point, self.frame_turns)
+            obs[spec.BOUNDARY_NORMAL] = frames.to_frame(normal, self.frame_turns)
+            obs[spec.BOUNDARY_DIRECTION] = frames.to_frame(direction, self.frame_turns)
         if self.params.camera_size:
             obs[spec.RGBD] = physics.rgbd(int(self.params.camera_size))
         return obs
