@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import ctypes.util
 import functools
+import os
 
 import pytest
 
-import velcro_rl  # noqa: F401 - first: under MUJOCO_GL=egl it loads triton before dm_control loads Mesa
+# A bare `pytest` (not through scripts/run.sh) on a headless machine: dm_control's default GL
+# backend needs a display and the rendering tests abort the process. Same rule as scripts/run.sh:
+# Mesa's software EGL wherever an EGL library exists and the user chose no backend.
+if not os.environ.get("MUJOCO_GL") and ctypes.util.find_library("EGL"):
+    os.environ["MUJOCO_GL"] = "egl"
+
+import velcro_rl  # noqa: E402,F401 - first: under MUJOCO_GL=egl it loads triton before dm_control loads Mesa
 
 
 @pytest.fixture
