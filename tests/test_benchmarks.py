@@ -200,3 +200,34 @@ def test_fidelity_records_the_parameters_in_effect(tmp_path):
                   "--set", "grip_force=110", "--set", "max_actions=60")
     assert result["overrides"] == {"grip_force": 110, "max_actions": 60}
     assert result["params"]["model"]["grip_force"] == 110 and result["params"]["task"]["max_actions"] == 60
+
+
+def test_open_loop_cone_redraws_the_directions_the_evaluation_followed(monkeypatch):
+    """``open_loop_cone.episode_direction`` must give the direction each evaluation episode really
+    followed: recorded from the policy itself during ``run_baseline_episodes`` on the real simulator."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from open_loop_cone import episode_direction, strip_angles
+
+    from velcro_rl.baselines import OpenLoop
+    from velcro_rl.envs import load, test_set
+    from velcro_rl.rollouts import run_baseline_episodes
+
+    followed = []
+    original = OpenLoop.__call__
+
+    def recording(self, timestep):
+        action = original(self, timestep)
+        if timestep.first():
+            followed.append(self.direction.copy())
+        return action
+
+    monkeypatch.setattr(OpenLoop, "__call__", recording)
+    run_baseline_episodes("open_loop", test_set(2)[:2], load, seed=7, task_kwargs={"max_actions": 1})
+    assert len(followed) == 2
+    for j, direction in enumerate(followed):
+        np.testing.assert_allclose(direction, episode_direction(7 + j))
+    # a pull straight off a level strip: alpha 0; along it toward the attached part: alpha 90, azimuth 0
+    flat = {"kind": "flat", "offset": [0, 0, 0], "euler": [0, 0, 0], "radius": 1.0}
+    assert strip_angles(np.array([0.0, 0.0, 1.0]), flat)[0] < 1e-6
+    alpha, azimuth = strip_angles(np.array([1.0, 0.0, 0.0]), flat)
+    assert abs(alpha - 90) < 1e-6 and abs(azimuth) < 1e-6
