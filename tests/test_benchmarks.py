@@ -100,24 +100,29 @@ def test_hemisphere_directions_cover_the_upper_hemisphere_evenly():
     assert np.linalg.norm(d[:, :2].mean(0)) < 0.1  # no azimuth favoured
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(420)
 def test_soak_samples_memory_and_throughput(tmp_path):
     """The soak benchmark on the fake environment for a few samples: RSS of the main process and its
-    collector worker, decisions growing, and the run stopped by SIGINT with its final checkpoint."""
+    collector worker, decisions growing, and the run stopped by SIGINT with its final checkpoint.
+
+    It stops on a decision count, not on the clock: on a slow or loaded machine a 30-second run was
+    still starting its collector worker when the SIGINT came (exit -9 after the grace period)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join([str(REPO / "tests"), str(REPO)]))
     proc = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / "soak.py"), "--minutes", "0.5", "--interval", "5",
-         "--settle-minutes", "0.1", "--run-dir", str(tmp_path / "run"), "--out", str(tmp_path / "soak.json"),
+        [sys.executable, str(REPO / "benchmarks" / "soak.py"), "--minutes", "5", "--frames", "200",
+         "--interval", "3", "--settle-minutes", "0.02", "--run-dir", str(tmp_path / "run"),
+         "--out", str(tmp_path / "soak.json"),
          "--", "env_factory=app_fakes:fake_load", "+env.task_kwargs.time_limit=12", "env.norm_steps=10",
          "train.frames_per_batch=10", "train.learning_starts=10", "train.updates_per_batch=1",
-         "replay.batch_size=4", "eval.episodes=1", "eval.every_frames=100000"],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=170)
+         "replay.batch_size=4", "eval.episodes=1", "eval.every_frames=100000",
+         "train.total_frames=100000"],  # the run's own budget past the soak's 200: the soak stops it
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert result["exit_status"] == 130  # stopped by SIGINT, final checkpoint written
+    assert result["exit_status"] == 130, proc.stdout[-3000:]  # stopped by SIGINT, final checkpoint written
     samples = json.loads((tmp_path / "soak.json").read_text())["samples"]
     decisions = [s["decisions"] for s in samples]
-    assert len(samples) >= 4 and decisions == sorted(decisions) and decisions[-1] > 0
+    assert len(samples) >= 3 and decisions == sorted(decisions) and decisions[-1] >= 200
     assert samples[-1]["rss_main_mb"] > 50 and samples[-1]["children"] >= 1
     assert samples[-1]["rss_children_mb"] > 50  # the collector worker is measured too
     assert result["decisions_per_s"]["median"] > 0 and result["rss_growth_after_settle_pct"] is not None
