@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The "touch matters" protocol of issue #8 (README, "Learning: touch matters"), for one seed:
+# trains the default multi-step agent with obs=full and obs=no_force on case 2, both at once (one
+# core each), for the same wall-clock budget; then evaluates both greedily on the first 100 case-2
+# test geometries and copies the small logs into results/touch/training_logs/.
+#   bash scripts/touch_pair.sh <name> <seed> [minutes=40] [extra train overrides...]
+# Results: results/touch/<name>_soak_<obs>.json, results/touch/<name>_multistep_<obs>_case2.json.
+# Run it in the background (it takes minutes + ~2): setsid nohup bash scripts/touch_pair.sh ... &
+set -euo pipefail
+cd "$(dirname "$0")/.."
+name="$1"; seed="$2"; minutes="${3:-40}"; shift 3 || shift $#
+PY=.venv/bin/python
+for obs in full no_force; do
+  "$PY" benchmarks/soak.py --minutes "$minutes" --frames 10000000 --run-dir "outputs/$name/$obs" \
+    --out "results/touch/${name}_soak_${obs}.json" -- env=case2 obs="$obs" seed="$seed" \
+    train.total_frames=10000000 "$@" > "outputs/${name}_${obs}_soak.log" 2>&1 &
+done
+wait
+for obs in full no_force; do
+  bash scripts/run.sh evaluate checkpoint="outputs/$name/$obs" case=2 episodes=100 workers=1 progress=false \
+    output="results/touch/${name}_multistep_${obs}_case2.json" hydra.run.dir="outputs/${name}_eval_${obs}" &
+done
+wait
+for obs in full no_force; do
+  dest="results/touch/training_logs/${name}_${obs}"
+  mkdir -p "$dest"
+  cp -r "outputs/$name/$obs/logs" "outputs/$name/$obs/events.jsonl" "outputs/$name/$obs/summary.json" \
+    "outputs/$name/$obs/config.yaml" "$dest/" 2>/dev/null || true
+done
+"$PY" - "$name" <<'PY'
+import json, sys
+name = sys.argv[1]
+for obs in ("full", "no_force"):
+    d = json.load(open(f"results/touch/{name}_multistep_{obs}_case2.json"))
+    print(obs, "eta", d["summary"]["eta"], "decisions", d["counters"]["frames"], "action_share",
+          [round(x, 2) for x in d["summary"]["action_share"]])
+PY
