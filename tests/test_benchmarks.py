@@ -15,7 +15,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _run(script: str, *args: str, timeout: float = 50.0) -> dict:
+# Generous limits: they catch a hang, not slowness. The first benchmark of a fresh clone compiles the
+# numba kernels (~10 s on the machines of 12-15, over 100 s on a slow, loaded one).
+def _run(script: str, *args: str, timeout: float = 280.0) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), "--quick", *args],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
@@ -25,7 +27,7 @@ def _run(script: str, *args: str, timeout: float = 50.0) -> dict:
     return json.loads(lines[-1])  # strict JSON: NaN/inf never appear
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(300)
 def test_fidelity_quick(tmp_path):
     result = _run("fidelity.py", "--out", str(tmp_path))
     assert result["benchmark"] == "fidelity" and result["quick"] is True
@@ -48,7 +50,7 @@ def test_fidelity_quick(tmp_path):
     assert len(details["details"]["baselines"]["episodes"]) == 6
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(300)
 @pytest.mark.parametrize("policy", ["random", "geom_greedy"])
 def test_sim_speed_quick_times_whole_episodes(policy):
     """With a 4-action time limit and 10 timed actions, episodes end inside the timed span, so the
@@ -66,7 +68,7 @@ def test_sim_speed_quick_times_whole_episodes(policy):
     assert case["episode_measured_max_s"] >= case["episode_measured_s"] > case["reset_s"]
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(300)
 def test_peel_test_quick(tmp_path):
     result = _run("peel_test.py", "--out", str(tmp_path))
     assert result["benchmark"] == "peel_test"
@@ -79,9 +81,9 @@ def test_peel_test_quick(tmp_path):
     assert (tmp_path / "peel_test.png").stat().st_size > 0
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(330)
 def test_blind_policies_quick(tmp_path):
-    result = _run("blind_policies.py", "--out", str(tmp_path), timeout=80.0)
+    result = _run("blind_policies.py", "--out", str(tmp_path), timeout=310.0)
     assert result["benchmark"] == "blind_policies"
     assert set(result["lift"]) == {"case1", "case2", "case3"}
     assert len(result["directions"]) == 2 and set(result["directions_best"]) == {"case2", "case3"}
@@ -198,7 +200,7 @@ def test_the_peel_force_falls_from_90_to_180_degrees_with_the_fold_rule():
     assert mean_force(90.0, hook_fold_opening=False) == forces[0]  # up to 90 degrees the rule never acts
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(300)
 def test_fidelity_records_the_parameters_in_effect(tmp_path):
     """``--set`` overrides appear in the JSON's ``params`` record, not only the dataclass defaults."""
     result = _run("fidelity.py", "--out", str(tmp_path), "--only", "ambiguity",
