@@ -13,8 +13,10 @@ frame's +x. Observations are expressed in the frame, and the agent's action indi
 axes. Each action is still one of the six world-axis primitives, only relabelled, so the physics, the
 reward and the blind policies are the same.
 
-Rotations are about the world z axis through the origin. The test geometries' offsets are drawn from
-a square centred there, so the turned scene belongs to the same distribution.
+Rotations are about the world z axis through the origin, where the offsets' square is centred. The
+symmetry is close, not exact. A quarter turn maps the tilt order Ry Rx onto Rx Ry, and the gripper's
+hinge chain (x, then y, then z) onto another order. Neither changes a move: ``tests/test_frames.py``
+checks the frame against the world move by move, on the same geometry.
 """
 
 from __future__ import annotations
