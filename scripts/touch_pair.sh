@@ -25,7 +25,7 @@ for obs in full no_force; do
   dest="results/touch/training_logs/${name}_${obs}"
   mkdir -p "$dest"
   cp -r "outputs/$name/$obs/logs" "outputs/$name/$obs/events.jsonl" "outputs/$name/$obs/summary.json" \
-    "outputs/$name/$obs/config.yaml" "$dest/" 2>/dev/null || true
+    "outputs/$name/$obs/config.yaml" "$dest/"  # a missing file means the run failed: stop here
 done
 "$PY" - "$name" <<'PY'
 import json, sys

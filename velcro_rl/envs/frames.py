@@ -28,11 +28,22 @@ import numpy as np
 from velcro_rl.envs import spec
 
 _QUARTER = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+_TURNS = tuple(np.linalg.matrix_power(_QUARTER, k) for k in range(4))
+
+
+def _relabelling(turns: int) -> tuple[int, ...]:
+    directions = np.asarray(spec.ACTION_DIRECTIONS)
+    turned = directions @ _TURNS[turns].T  # each row: the frame's primitive in world coordinates
+    return tuple(int(np.flatnonzero(np.all(np.isclose(directions, d), axis=1))[0]) for d in turned)
+
+
+# Built once: the simulator step looks actions up here instead of turning and matching vectors.
+_WORLD_ACTION = tuple(_relabelling(k) for k in range(4))
 
 
 def turn_matrix(turns: int) -> np.ndarray:
     """``[3, 3]`` rotation by ``turns`` x 90 degrees about the world z axis (counter-clockwise)."""
-    return np.linalg.matrix_power(_QUARTER, int(turns) % 4)
+    return _TURNS[int(turns) % 4].copy()
 
 
 def heading_turns(heading: float) -> int:
@@ -44,16 +55,15 @@ def heading_turns(heading: float) -> int:
 
 def world_action(action: int, turns: int) -> int:
     """World primitive index for the frame's ``action`` index (the frame is the world turned by ``turns``)."""
-    direction = turn_matrix(turns) @ np.asarray(spec.ACTION_DIRECTIONS[int(action)])
-    for index, candidate in enumerate(spec.ACTION_DIRECTIONS):
-        if np.allclose(direction, candidate):
-            return index
-    raise AssertionError("a quarter turn maps every primitive onto another")  # unreachable
+    return _WORLD_ACTION[int(turns) % 4][int(action)]
 
 
 def to_frame(vectors: np.ndarray, turns: int) -> np.ndarray:
-    """World vectors ``[..., 3]`` expressed in the frame turned by ``turns``."""
-    return np.asarray(vectors) @ turn_matrix(turns)  # row vectors: v @ R == (R^T v^T)^T
+    """World vectors ``[..., 3]`` expressed in the frame turned by ``turns`` (a new array)."""
+    turns = int(turns) % 4
+    if turns == 0:  # the world frame, the default: no arithmetic on the step's path
+        return np.array(vectors, dtype=float)
+    return np.asarray(vectors) @ _TURNS[turns]  # row vectors: v @ R == (R^T v^T)^T
 
 
 def tactile_to_frame(tactile: np.ndarray, turns: int) -> np.ndarray:
