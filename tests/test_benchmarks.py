@@ -238,3 +238,17 @@ def test_open_loop_cone_redraws_the_directions_the_evaluation_followed(monkeypat
     assert strip_angles(np.array([0.0, 0.0, 1.0]), flat)[0] < 1e-6
     alpha, azimuth = strip_angles(np.array([1.0, 0.0, 0.0]), flat)
     assert abs(alpha - 90) < 1e-6 and abs(azimuth) < 1e-6
+
+
+def test_open_loop_law_quick(tmp_path):
+    """The peel law's verdicts on the committed blind episodes, and its expected rates per hold."""
+    result = _run("open_loop_law.py", "--out", str(tmp_path / "law.json"))
+    law = result["law"]
+    assert law["c"] == pytest.approx((law["F90_N"] / (2 * law["hold_N"])) ** 0.5)
+    assert law["level_open_loop"] == pytest.approx((1 - law["c"]) / 2)
+    for name in ("open_loop_case1", "open_loop_case2", "lift_case2", "fixed_directions_case2"):
+        entry = result["episodes"][name]["all"]
+        assert entry["episodes"] == 10 and entry["handle"]["agreement"] >= 0.8, (name, entry)
+    holds = result["expected"]["case2"]["holds"]
+    rates = [holds[h]["open_loop"]["handle"] for h in sorted(holds, key=float)]
+    assert rates == sorted(rates)  # a stronger pinch widens the cone

@@ -182,6 +182,7 @@ def test_evaluate_cli_baseline(tmp_path):
           "+env.task_kwargs.time_limit=30", f"output={out}", "progress=false", f"hydra.run.dir={tmp_path}"])
     report = json.loads(out.read_text())
     assert report["agent"] == "open_loop" and report["summary"]["episodes"] == 3
+    assert report["task_kwargs"] == {"time_limit": 30}  # the report records what it measured
 
 
 def test_train_cli_rejects_bad_key(tmp_path):

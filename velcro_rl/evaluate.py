@@ -246,7 +246,8 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
             task_kwargs=OmegaConf.to_container(cfg.env.task_kwargs, resolve=True), progress=cfg.progress,
             videos=videos, estimator=cfg.checkpoint,
         )
-        info = {"agent": name}
+        # the environment's overrides (``+env.task_kwargs.grip_force=40``): a report must say what it measured
+        info = {"agent": name, "task_kwargs": OmegaConf.to_container(cfg.env.task_kwargs, resolve=True)}
         if name in ESTIMATOR_AGENTS:
             info["estimator"] = str(estimator_file(name, cfg.checkpoint))
         default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_case{cfg.case}.json"
