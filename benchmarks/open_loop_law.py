@@ -17,9 +17,12 @@ elevation. For a direction drawn uniformly from the upper hemisphere on a level 
 uniform on [-1, 1] (Archimedes' hat-box theorem), so the paper's open loop peels ``(1 - c) / 2`` of
 level strips.
 
-On a cylinder the tangent turns along the strip, so the script reports two readings of the law: at
-the handle (the pull must start a peel) and along the whole strip (``d . t(s) > c`` at every column,
-as on a flat strip at each front position); neither accounts for a flap that wraps over the crest.
+Two readings of the law are reported. ``steady``: the formula above with the tangent and normal at
+the handle (exact for a long level strip). ``finite``: :func:`required_pull` solves the same
+inextensible geometry step by step for the real strip (72 cm, the tab 2.7 cm above the handle end,
+and a cylinder's turning surface) and takes the largest pull before the strip is off; the strip
+peels when the pinch holds more. On a level strip ``finite`` tends to ``steady`` as the strip
+lengthens (the flap starts near 90 degrees, so a shallow pull needs less on the real strip).
 
 Parts (all without simulation; F90 and H come from ``benchmarks/peel_test.py``'s JSON):
 
@@ -28,7 +31,7 @@ Parts (all without simulation; F90 and H come from ``benchmarks/peel_test.py``'s
   ``blind_policies.py``): the law's verdict against the simulator's outcome, with the agreement.
 * ``expected``: the law's expected success of the paper's open loop and of the lift on the test sets,
   over ``--directions`` uniform directions per geometry, for each hold in ``--holds`` (what a change
-  of the pinch would do to those rates, before any simulation).
+  of the pinch would do to those rates, before any simulation). Flat and cylinder strips only.
 
 Usage::
 
@@ -53,8 +56,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, machine_info, save_and_emit  # noqa: E402
 from open_loop_cone import episode_direction  # noqa: E402
 
-STRIP_SAMPLES = 37
-"""Points along the strip where the cylinder's tangent is checked (its 36 columns and the handle end)."""
+TAB_HEIGHT = 0.027
+"""m: the pinch sits this far above the strip's handle end (``ModelParams.pinch_height``, world z)."""
+PULL_STEP = 0.01
+"""m of tab travel between two solutions of the finite-strip geometry."""
 
 
 def threshold(f90: float, hold: float) -> float:
@@ -73,18 +78,79 @@ def _geometry(geometry):
                     radius=geometry.get("radius", 1.0), edge=geometry.get("edge", 0.35))
 
 
-def strip_frames(geometry, strip_length: float) -> tuple[np.ndarray, np.ndarray]:
-    """Tangents and normals ``[STRIP_SAMPLES, 3]`` (world) from the handle end to the strip's far end."""
-    s = np.linspace(0.0, strip_length, STRIP_SAMPLES)
-    _, tangent, normal = _geometry(geometry).surface_frame(s, np.zeros_like(s))
-    return tangent, normal
+def steady_peels(directions: np.ndarray, geometry, c: float) -> np.ndarray:
+    """The steady law at the handle: ``d . t > c`` and ``d . n > 0`` for ``directions [..., 3]`` (world)."""
+    _, tangent, normal = _geometry(geometry).surface_frame(np.zeros(1), np.zeros(1))
+    return (directions @ tangent[0] > c) & (directions @ normal[0] > 0.0)
 
 
-def law_verdicts(directions: np.ndarray, tangent: np.ndarray, normal: np.ndarray, c: float) -> dict:
-    """The law's verdicts for pulls ``directions [..., 3]`` on one strip: ``handle`` and ``strip``."""
-    d_t = directions @ tangent.T  # [..., samples]
-    leaves = directions @ normal[0] > 0.0
-    return {"handle": (d_t[..., 0] > c) & leaves, "strip": (d_t > c).all(-1) & leaves}
+def _centreline(s: np.ndarray, radius: np.ndarray, cylinder: np.ndarray):
+    """Strip-frame centreline point and tangent at arc length ``s`` (rows: flat or cylinder)."""
+    phi = np.where(cylinder, s / radius, 0.0)
+    x = np.where(cylinder, radius * np.sin(phi), s)
+    z = np.where(cylinder, radius * (np.cos(phi) - 1.0), 0.0)
+    point = np.stack([x, np.zeros_like(s), z], -1)
+    tangent = np.stack([np.cos(phi), np.zeros_like(s), -np.sin(phi)], -1)
+    return point, tangent
+
+
+def required_pull(directions: np.ndarray, geometries: list, f90: float, strip_length: float,
+                  tab_height: float = TAB_HEIGHT, iterations: int = 18) -> np.ndarray:
+    """The largest pull (N) that peeling the whole strip takes, for one straight pull per row.
+
+    Row ``i`` pulls the tab from its start (``tab_height`` above the handle end) along
+    ``directions[i]`` (world) on ``geometries[i]`` (flat or cylinder). Every ``PULL_STEP`` of travel
+    the front ``s_f`` is solved from inextensibility (the straight flap from the front to the tab is
+    as long as the peeled length plus the tab: ``|T - P(s_f)| = s_f + tab_height``, by bisection;
+    the gap shrinks monotonically in ``s_f``), the peel angle ``theta`` is read between the flap and
+    the surface behind the front, and the pull is ``F90 / (1 - cos theta)``. The maximum over the
+    travel until the whole strip is off is returned: the strip peels when the pinch holds more.
+    ``inf`` for a pull into the surface or one that never frees the strip. On a flat strip this tends
+    to the steady ``F90 / (2 d_t^2)`` as the strip lengthens: the flap starts near 90 degrees (the
+    tab above the handle end) and reaches the steady angle only over the peel.
+    """
+    geos = [_geometry(g) for g in geometries]
+    rot = np.stack([g.rotation for g in geos])                                   # strip -> world
+    d = np.einsum("nk,nkj->nj", np.asarray(directions, float), rot)              # strip frame
+    up = rot[:, 2, :]                                                             # world z, strip frame
+    cylinder = np.array([g.kind == "cylinder" for g in geos])
+    radius = np.array([g.radius if g.kind == "cylinder" else 1.0 for g in geos])
+    unsupported = sorted({g.kind for g in geos} - {"flat", "cylinder"})
+    if unsupported:
+        raise ValueError(f"required_pull models flat and cylinder strips, not {unsupported}")
+    n = len(geos)
+    tab0 = tab_height * up
+    peak = np.zeros(n)
+    active = d[:, 2] > -1e-9                      # the pull leaves the surface at the handle (n = +z)
+    freed = np.zeros(n, bool)
+    front = np.zeros(n)
+    travel = 0.0
+    while active.any() and travel < 2.5 * (strip_length + tab_height):
+        travel += PULL_STEP
+        tab = tab0 + travel * d
+
+        def gap(s_f):
+            point, _ = _centreline(s_f, radius, cylinder)
+            return np.linalg.norm(tab - point, axis=-1) - (s_f + tab_height)
+
+        done = active & (gap(np.full(n, strip_length)) > 0)
+        taut = gap(front) > 0
+        lo, hi = front.copy(), np.full(n, strip_length)
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            beyond = gap(mid) > 0
+            lo, hi = np.where(beyond, mid, lo), np.where(beyond, hi, mid)
+        front = np.where(taut & ~done, hi, front)
+        point, tangent = _centreline(front, radius, cylinder)
+        flap = tab - point
+        flap /= np.linalg.norm(flap, axis=-1, keepdims=True)
+        one_minus_cos = 1.0 + np.einsum("nk,nk->n", flap, tangent)
+        pull = np.where(taut, f90 / np.maximum(one_minus_cos, 1e-12), 0.0)
+        still = active & ~done
+        peak = np.where(still, np.maximum(peak, pull), peak)
+        freed |= done
+        active &= ~done
+    return np.where(freed, peak, np.inf)
 
 
 def _strip_length() -> float:
@@ -93,56 +159,60 @@ def _strip_length() -> float:
     return float(ModelParams().strip_length)
 
 
-def _tally(rows: list[tuple[bool, bool, bool, str]]) -> dict:
-    """``rows``: (simulated success, law at the handle, law along the strip, surface kind)."""
+READINGS = ("steady", "finite")
+"""The law's two readings: the steady ``d . t > c`` at the handle, and :func:`required_pull` under H."""
+
+
+def _tally(sim: np.ndarray, verdicts: dict[str, np.ndarray], kinds: list[str]) -> dict:
+    """Simulated outcomes against each reading of the law, for all rows and per surface kind."""
+    kinds = np.asarray(kinds)
     out = {}
-    groups = {"all": rows, **{kind: [r for r in rows if r[3] == kind] for kind in sorted({r[3] for r in rows})}}
-    for name, group in groups.items():
-        if not group:
-            continue
-        sim = np.array([r[0] for r in group])
-        entry = {"episodes": len(group), "simulated": float(sim.mean())}
-        for k, reading in ((1, "handle"), (2, "strip")):
-            law = np.array([r[k] for r in group])
-            entry[reading] = {"predicted": float(law.mean()), "agreement": float((law == sim).mean()),
-                              "peeled_against_law": int((sim & ~law).sum()),
-                              "failed_against_law": int((~sim & law).sum())}
+    for name in ("all", *sorted(set(kinds.tolist()))):
+        m = np.ones(len(sim), bool) if name == "all" else kinds == name
+        entry = {"episodes": int(m.sum()), "simulated": float(sim[m].mean())}
+        for reading, law in verdicts.items():
+            entry[reading] = {"predicted": float(law[m].mean()), "agreement": float((law[m] == sim[m]).mean()),
+                              "peeled_against_law": int((sim[m] & ~law[m]).sum()),
+                              "failed_against_law": int((~sim[m] & law[m]).sum())}
         out[name] = entry
     return out
 
 
-def open_loop_rows(report: dict, c: float, length: float, limit: int | None = None) -> list:
-    """Law against simulation for each episode (the first ``limit``) of an open-loop evaluation report."""
+def _judge(sim, directions, geometries, f90: float, hold: float, length: float) -> dict:
+    c = threshold(f90, hold)
+    steady = np.array([bool(steady_peels(d, g, c)) for d, g in zip(directions, geometries)])
+    finite = required_pull(np.asarray(directions), geometries, f90, length) < hold
+    kinds = [_geometry(g).kind for g in geometries]
+    return _tally(np.asarray(sim, bool), {"steady": steady, "finite": finite}, kinds)
+
+
+def open_loop_episodes(report: dict, limit: int | None = None) -> tuple[list, list, list]:
+    """``(simulated success, direction, geometry)`` lists for an open-loop evaluation report (its
+    first ``limit`` episodes); each direction drawn again from the episode's seed."""
     if report.get("agent") != "open_loop":
         raise SystemExit(f"not an open-loop evaluation (agent={report.get('agent')!r})")
-    rows = []
-    for episode in report["episodes"][:limit]:
-        direction = episode_direction(int(report["seed"]) + int(episode["index"]))
-        tangent, normal = strip_frames(episode["geometry"], length)
-        verdict = law_verdicts(direction, tangent, normal, c)
-        rows.append((bool(episode["success"]), bool(verdict["handle"]), bool(verdict["strip"]),
-                     episode["geometry"]["kind"]))
-    return rows
+    episodes = report["episodes"][:limit]
+    return ([bool(e["success"]) for e in episodes],
+            [episode_direction(int(report["seed"]) + int(e["index"])) for e in episodes],
+            [e["geometry"] for e in episodes])
 
 
-def blind_rows(report: dict, c: float, length: float, limit: int | None = None) -> dict[str, list]:
-    """Law against simulation for ``blind_policies.py``'s lift and fixed-direction episodes (the first
-    ``limit`` of each policy and case)."""
+def blind_episodes(report: dict, limit: int | None = None) -> dict[str, tuple[list, list, list]]:
+    """The same lists for ``blind_policies.py``'s lift and fixed-direction episodes, per policy and
+    case (the first ``limit`` of each)."""
     from velcro_rl.envs.geometry import test_set
 
-    sets = {}
-    out: dict[str, list] = {}
+    sets: dict[int, list] = {}
+    out: dict[str, tuple[list, list, list]] = {}
     for episode in report["episodes"]:
         case = int(episode["case"])
         key = f"{'lift' if episode['policy'] == 'lift' else 'fixed_directions'}_case{case}"
-        if limit is not None and len(out.get(key, ())) >= limit:
+        sim, dirs, geos = out.setdefault(key, ([], [], []))
+        if limit is not None and len(sim) >= limit:
             continue
-        geometry = sets.setdefault(case, test_set(case))[int(episode["index"])]
-        direction = np.array([0.0, 0.0, 1.0]) if episode["policy"] == "lift" else np.asarray(episode["direction"])
-        tangent, normal = strip_frames(geometry, length)
-        verdict = law_verdicts(direction, tangent, normal, c)
-        out.setdefault(key, []).append((episode["outcome"] == "success", bool(verdict["handle"]),
-                                        bool(verdict["strip"]), geometry.kind))
+        sim.append(episode["outcome"] == "success")
+        dirs.append(np.array([0.0, 0.0, 1.0]) if episode["policy"] == "lift" else np.asarray(episode["direction"]))
+        geos.append(sets.setdefault(case, test_set(case))[int(episode["index"])])
     return out
 
 
@@ -155,33 +225,34 @@ def uniform_hemisphere(count: int, rng: np.random.Generator) -> np.ndarray:
 
 def expected_rates(case: int, holds: list[float], f90: float, directions: int, geometries: int | None,
                    length: float, seed: int = 0) -> dict:
-    """The law's expected open-loop and lift success on test case ``case`` for each hold."""
+    """The law's expected open-loop and lift success on test case ``case`` for each hold (both readings)."""
     from velcro_rl.envs.geometry import test_set
 
     geos = test_set(case)[:geometries]
     d = uniform_hemisphere(directions, np.random.default_rng(seed))
     lift = np.array([0.0, 0.0, 1.0])
-    frames = [strip_frames(g, length) for g in geos]
+    rows_d = np.tile(d, (len(geos), 1))
+    rows_g = [g for g in geos for _ in range(directions)]
+    open_loop_pull = required_pull(rows_d, rows_g, f90, length)
+    lift_pull = required_pull(np.tile(lift, (len(geos), 1)), geos, f90, length)
     out = {}
     for hold in holds:
         c = threshold(f90, hold)
-        ol = {"handle": 0.0, "strip": 0.0}
-        lf = {"handle": 0.0, "strip": 0.0}
-        for tangent, normal in frames:
-            v = law_verdicts(d, tangent, normal, c)
-            w = law_verdicts(lift, tangent, normal, c)
-            for reading in ol:
-                ol[reading] += float(v[reading].mean()) / len(frames)
-                lf[reading] += float(w[reading]) / len(frames)
-        out[f"{hold:g}"] = {"c": c, "open_loop": ol, "lift": lf}
+        out[f"{hold:g}"] = {
+            "c": c,
+            "open_loop": {"steady": float(np.mean([steady_peels(d, g, c).mean() for g in geos])),
+                          "finite": float((open_loop_pull < hold).mean())},
+            "lift": {"steady": float(np.mean([steady_peels(lift, g, c) for g in geos])),
+                     "finite": float((lift_pull < hold).mean())},
+        }
     return {"geometries": len(geos), "directions": directions, "holds": out}
 
 
 def _print_tally(name: str, tally: dict) -> None:
     a = tally["all"]
-    print(f"  {name:<24} {a['episodes']:>5} ep  sim {100 * a['simulated']:5.1f} %  law(handle) "
-          f"{100 * a['handle']['predicted']:5.1f} % agree {100 * a['handle']['agreement']:5.1f} %  law(strip) "
-          f"{100 * a['strip']['predicted']:5.1f} % agree {100 * a['strip']['agreement']:5.1f} %")
+    cells = "  ".join(f"{r} {100 * a[r]['predicted']:5.1f} % (agree {100 * a[r]['agreement']:5.1f} %)"
+                      for r in READINGS)
+    print(f"  {name:<24} {a['episodes']:>5} ep  sim {100 * a['simulated']:5.1f} %  law: {cells}")
 
 
 def main(argv=None) -> dict:
@@ -194,7 +265,7 @@ def main(argv=None) -> dict:
                    help="blind_policies.py JSON with its episodes ('none' to skip)")
     p.add_argument("--holds", default="60,80,100,120,140,160", help="holds (N) for the expected rates, "
                    "besides the measured one")
-    p.add_argument("--directions", type=int, default=1000, help="uniform directions per geometry")
+    p.add_argument("--directions", type=int, default=200, help="uniform directions per geometry")
     p.add_argument("--geometries", type=int, default=None, help="first N geometries of each test set (all)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "open_loop_law" / "open_loop_law.json")
@@ -216,26 +287,27 @@ def main(argv=None) -> dict:
     print("\n== committed blind episodes: the law's verdict against the simulator")
     for path in args.open_loop:
         report = json.loads(Path(path).read_text())
-        rows = open_loop_rows(report, c, length, args.geometries)
+        sim, dirs, geos = open_loop_episodes(report, args.geometries)
         name = f"open_loop_case{report.get('case')}"
-        tally = _tally(rows)
+        tally = _judge(sim, dirs, geos, f90, hold, length)
         result["episodes"][name] = {"file": str(path), **tally}
         _print_tally(name, tally)
     if str(args.blind) != "none":
         report = json.loads(Path(args.blind).read_text())
-        for name, rows in blind_rows(report, c, length, args.geometries).items():
-            tally = _tally(rows)
+        for name, (sim, dirs, geos) in blind_episodes(report, args.geometries).items():
+            tally = _judge(sim, dirs, geos, f90, hold, length)
             result["episodes"][name] = {"file": str(args.blind), **tally}
             _print_tally(name, tally)
 
     holds = sorted({float(h) for h in args.holds.split(",") if h.strip()} | {round(hold, 1)})
-    print(f"\n== the law's expected success over {args.directions} uniform directions per geometry")
+    print(f"\n== the law's expected success over {args.directions} uniform directions per geometry "
+          "(steady / finite strip)")
     for case in (1, 2, 3):
         rates = expected_rates(case, holds, f90, args.directions, args.geometries, length)
         result["expected"][f"case{case}"] = rates
-        cells = "  ".join(f"H {h}: OL {100 * r['open_loop']['handle']:.1f}"
-                          + (f"-{100 * r['open_loop']['strip']:.1f}" if case == 3 else "")
-                          + f" lift {100 * r['lift']['handle']:.1f}" for h, r in rates["holds"].items())
+        cells = "  ".join(f"H {h}: OL {100 * r['open_loop']['steady']:.1f}/{100 * r['open_loop']['finite']:.1f}"
+                          f" lift {100 * r['lift']['steady']:.1f}/{100 * r['lift']['finite']:.1f}"
+                          for h, r in rates["holds"].items())
         print(f"  case {case} ({rates['geometries']} geometries): {cells}")
     result["machine"] = machine_info()
     return save_and_emit(args.out, result)

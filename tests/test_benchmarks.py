@@ -248,7 +248,8 @@ def test_open_loop_law_quick(tmp_path):
     assert law["level_open_loop"] == pytest.approx((1 - law["c"]) / 2)
     for name in ("open_loop_case1", "open_loop_case2", "lift_case2", "fixed_directions_case2"):
         entry = result["episodes"][name]["all"]
-        assert entry["episodes"] == 10 and entry["handle"]["agreement"] >= 0.8, (name, entry)
+        assert entry["episodes"] == 10 and entry["finite"]["agreement"] >= 0.8, (name, entry)
     holds = result["expected"]["case2"]["holds"]
-    rates = [holds[h]["open_loop"]["handle"] for h in sorted(holds, key=float)]
-    assert rates == sorted(rates)  # a stronger pinch widens the cone
+    for reading in ("steady", "finite"):
+        rates = [holds[h]["open_loop"][reading] for h in sorted(holds, key=float)]
+        assert rates == sorted(rates)  # a stronger pinch widens the cone
