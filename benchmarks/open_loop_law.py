@@ -248,6 +248,26 @@ def expected_rates(case: int, holds: list[float], f90: float, directions: int, g
     return {"geometries": len(geos), "directions": directions, "holds": out}
 
 
+def heading_turns_of(geometry) -> int:
+    """The grasp frame's quarter turns for ``geometry``: the palm is aligned with the strip's heading
+    (``VelcroPhysics.palm_heading``), here taken as the handle tangent's horizontal azimuth."""
+    from velcro_rl.envs.frames import heading_turns
+
+    _, tangent, _ = _geometry(geometry).surface_frame(np.zeros(1), np.zeros(1))
+    return heading_turns(float(np.arctan2(tangent[0, 1], tangent[0, 0])))
+
+
+def grasp_frame_rates(geometries: list, frame_directions: np.ndarray, f90: float, hold: float,
+                      length: float) -> np.ndarray:
+    """The finite law's success of each fixed grasp-frame direction (``[K, 3]``) over ``geometries``:
+    a blind pull that knows the heading (the frame of ``grasp_frame=True``)."""
+    from velcro_rl.envs.frames import turn_matrix
+
+    rows = [turn_matrix(heading_turns_of(g)) @ d for g in geometries for d in frame_directions]
+    peak = required_pull(np.array(rows), [g for g in geometries for _ in frame_directions], f90, length)
+    return (peak.reshape(len(geometries), len(frame_directions)) < hold).mean(0)
+
+
 def _print_tally(name: str, tally: dict) -> None:
     a = tally["all"]
     cells = "  ".join(f"{r} {100 * a[r]['predicted']:5.1f} % (agree {100 * a[r]['agreement']:5.1f} %)"
@@ -267,11 +287,16 @@ def main(argv=None) -> dict:
                    "besides the measured one")
     p.add_argument("--directions", type=int, default=200, help="uniform directions per geometry")
     p.add_argument("--geometries", type=int, default=None, help="first N geometries of each test set (all)")
+    p.add_argument("--heading-aware", type=int, default=600, help="fixed grasp-frame directions tried for "
+                   "the best blind pull that knows the heading (0: skip)")
+    p.add_argument("--grasp-frame-blind", type=Path,
+                   default=REPO / "results" / "mechanics" / "blind_grasp_frame" / "blind_policies.json",
+                   help="blind_policies.py JSON run with --set grasp_frame=true, to check the law against")
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "open_loop_law" / "open_loop_law.json")
     args = p.parse_args(argv)
     if args.quick:
-        args.directions, args.geometries = 50, 10
+        args.directions, args.geometries, args.heading_aware = 50, 10, min(args.heading_aware, 20)
 
     peel = json.loads(args.peel_test.read_text())
     f90, hold = float(peel["kendall_F90_N"]), float(peel["hold_N"])
@@ -309,6 +334,40 @@ def main(argv=None) -> dict:
                           f" lift {100 * r['lift']['steady']:.1f}/{100 * r['lift']['finite']:.1f}"
                           for h, r in rates["holds"].items())
         print(f"  case {case} ({rates['geometries']} geometries): {cells}")
+    if args.heading_aware > 0:
+        from velcro_rl.envs.geometry import test_set
+
+        count = 10 if args.quick else 100
+        frame_d = uniform_hemisphere(args.heading_aware, np.random.default_rng(3))
+        print(f"\n== blind but knowing the heading: {args.heading_aware} fixed grasp-frame directions, first "
+              f"{count} geometries")
+        result["heading_aware"] = {}
+        for case in (1, 2, 3):
+            rates = grasp_frame_rates(test_set(case)[:count], frame_d, f90, hold, length)
+            best = int(np.argmax(rates))
+            result["heading_aware"][f"case{case}"] = {"geometries": count, "best": float(rates[best]),
+                                                      "best_direction": frame_d[best].tolist()}
+            print(f"  case {case}: best {100 * rates[best]:.0f} % along {np.round(frame_d[best], 2).tolist()} "
+                  f"(frame +x: the strip's heading)")
+        if args.grasp_frame_blind is not None and args.grasp_frame_blind.exists():
+            blind = json.loads(args.grasp_frame_blind.read_text())
+            if blind.get("overrides", {}).get("grasp_frame") is not True:
+                raise SystemExit(f"{args.grasp_frame_blind}: not a blind_policies.py run with --set grasp_frame=true")
+            measured = blind["directions"]
+            dirs = np.array([m["direction"] for m in measured])
+            for case in (2, 3):
+                key = f"case{case}"
+                if key not in measured[0]:
+                    continue
+                n = len({e["index"] for e in blind["episodes"] if e["policy"] == "ray" and e["case"] == case})
+                law = grasp_frame_rates(test_set(case)[:n], dirs, f90, hold, length)
+                sim = np.array([m[key] for m in measured])
+                result["heading_aware"][f"{key}_check"] = {
+                    "file": str(args.grasp_frame_blind), "geometries": n, "simulated_best": float(sim.max()),
+                    "law_best": float(law.max()), "mean_abs_difference": float(np.abs(sim - law).mean())}
+                print(f"  check on {args.grasp_frame_blind.name} ({len(dirs)} directions, case {case}, first {n}): "
+                      f"simulated best {100 * sim.max():.0f} %, law best {100 * law.max():.0f} %, mean "
+                      f"|difference| {100 * np.abs(sim - law).mean():.1f} points")
     result["machine"] = machine_info()
     return save_and_emit(args.out, result)
 
