@@ -71,3 +71,16 @@ def test_the_world_frame_is_the_default():
     env = load("case2", seed=3)
     env.reset()
     assert env.task.frame_turns == 0 and not env.task.params.grasp_frame
+
+
+def test_the_world_frame_position_does_not_carry_the_heading():
+    """``position`` holds the hinges' deviation from the grasp, 0 at reset for every strip heading: a
+    world-frame policy without touch cannot know which way the strip runs (spec.POSITION)."""
+    headings, orientations = [], []
+    for yaw in (-2.5, -0.9, 0.6, 2.2):
+        env = load(Geometry("flat", euler=(0.2, -0.3, yaw)))
+        timestep = env.reset()
+        headings.append(env.physics.palm_heading())
+        orientations.append(timestep.observation[spec.POSITION][3:])
+    assert np.ptp(headings) > 3.0  # the palm's yaw follows the strip
+    np.testing.assert_allclose(orientations, 0.0, atol=1e-6)

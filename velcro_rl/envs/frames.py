@@ -73,5 +73,7 @@ def tactile_to_frame(tactile: np.ndarray, turns: int) -> np.ndarray:
 
 
 def pose_to_frame(pose: np.ndarray, turns: int) -> np.ndarray:
-    """``[6]`` gripper pose (position and rotation vector, world) in the turned frame."""
+    """``[6]`` gripper pose (position, world, and the hinge deviations from the grasp, spec.POSITION) in
+    the turned frame; the three deviations turn as a vector, close for the small angles of a peel
+    (``tests/test_frames.py`` compares the two frames move by move)."""
     return to_frame(np.asarray(pose).reshape(2, 3), turns).reshape(6)

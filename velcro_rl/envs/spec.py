@@ -29,7 +29,11 @@ FORCE_CHANNELS = (0, 1, 2, 6, 7, 8)
 """Tactile columns that hold forces (the others are torques)."""
 
 POSITION = "position"
-"""[6]: gripper position xyz (m, world frame) and orientation as a rotation vector (rad)."""
+"""[6]: gripper position xyz (m, world frame) and its orientation's deviation from the grasp: the angles
+of its three hinges (x, then y, then z; rad). The grasp sets the palm's yaw to the strip's heading
+and the hinges start at 0, so the deviation is 0 at reset whatever the heading: a world-frame policy
+does not observe its wrist's yaw (the authors' code observed the pads' rotation matrices;
+``grasp_frame=True`` gives the heading's quadrant instead, ``velcro_rl.envs.frames``)."""
 
 STATUS = "status"
 """[4] diagnostics, never a policy input: success, lost_hold, diverged flags (0/1) and the peeled
