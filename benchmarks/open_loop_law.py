@@ -37,7 +37,7 @@ Usage::
 
     .venv/bin/python benchmarks/open_loop_law.py
     .venv/bin/python benchmarks/open_loop_law.py --peel-test outputs/peel/peel_test.json \
-        --open-loop outputs/ol/open_loop_case2.json --blind none
+        --open-loop outputs/ol/open_loop_case2.json --blind
 
 The LAST stdout line is JSON: ``law`` (F90, H, c), ``episodes`` (per source: episodes, simulated and
 predicted success, agreement) and ``expected`` (per case and hold).
@@ -281,8 +281,8 @@ def main(argv=None) -> dict:
                    help="peel_test.py JSON: F90 (kendall_F90_N) and the hold (hold_N)")
     p.add_argument("--open-loop", nargs="*", type=Path,
                    default=[REPO / "results" / "open_loop_full_test_sets" / f"case{c}.json" for c in (1, 2, 3)])
-    p.add_argument("--blind", type=Path, default=REPO / "results" / "mechanics" / "blind_policies.json",
-                   help="blind_policies.py JSON with its episodes ('none' to skip)")
+    p.add_argument("--blind", nargs="*", type=Path, default=[REPO / "results" / "mechanics" / "blind_policies.json"],
+                   help="blind_policies.py JSONs with their episodes (none given: skip)")
     p.add_argument("--holds", default="60,80,100,120,140,160", help="holds (N) for the expected rates, "
                    "besides the measured one")
     p.add_argument("--directions", type=int, default=200, help="uniform directions per geometry")
@@ -317,11 +317,13 @@ def main(argv=None) -> dict:
         tally = _judge(sim, dirs, geos, f90, hold, length)
         result["episodes"][name] = {"file": str(path), **tally}
         _print_tally(name, tally)
-    if str(args.blind) != "none":
-        report = json.loads(Path(args.blind).read_text())
+    for path in args.blind:
+        report = json.loads(Path(path).read_text())
         for name, (sim, dirs, geos) in blind_episodes(report, args.geometries).items():
+            if name in result["episodes"]:
+                raise SystemExit(f"{path}: {name} already read from {result['episodes'][name]['file']}")
             tally = _judge(sim, dirs, geos, f90, hold, length)
-            result["episodes"][name] = {"file": str(args.blind), **tally}
+            result["episodes"][name] = {"file": str(path), **tally}
             _print_tally(name, tally)
 
     holds = sorted({float(h) for h in args.holds.split(",") if h.strip()} | {round(hold, 1)})
@@ -351,13 +353,19 @@ def main(argv=None) -> dict:
                   f"(frame +x: the strip's heading)")
         if args.grasp_frame_blind is not None and args.grasp_frame_blind.exists():
             blind = json.loads(args.grasp_frame_blind.read_text())
-            if blind.get("overrides", {}).get("grasp_frame") is not True:
+            overrides = dict(blind.get("overrides", {}))
+            if overrides.pop("grasp_frame", None) is not True:
                 raise SystemExit(f"{args.grasp_frame_blind}: not a blind_policies.py run with --set grasp_frame=true")
-            measured = blind["directions"]
+            if overrides != peel.get("overrides", {}):  # the check needs the same mechanics as the law's F90, H
+                print(f"  (no check: {args.grasp_frame_blind.name} ran with {overrides or 'the defaults'}, the peel "
+                      f"test with {peel.get('overrides') or 'the defaults'})")
+                measured = []
+            else:
+                measured = blind["directions"]
             dirs = np.array([m["direction"] for m in measured])
             for case in (2, 3):
                 key = f"case{case}"
-                if key not in measured[0]:
+                if not measured or key not in measured[0]:
                     continue
                 n = len({e["index"] for e in blind["episodes"] if e["policy"] == "ray" and e["case"] == case})
                 law = grasp_frame_rates(test_set(case)[:n], dirs, f90, hold, length)
