@@ -241,13 +241,13 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
     else:
         name = cfg.agent.name
         videos = _video_targets(cfg, len(geometries), Path(output_dir or os.getcwd()) / "videos", name)
+        task_kwargs = OmegaConf.to_container(cfg.env.task_kwargs, resolve=True)
         results = evaluate_baseline(
             name, geometries, workers=cfg.workers, seed=cfg.seed, env_factory=cfg.env_factory,
-            task_kwargs=OmegaConf.to_container(cfg.env.task_kwargs, resolve=True), progress=cfg.progress,
-            videos=videos, estimator=cfg.checkpoint,
+            task_kwargs=task_kwargs, progress=cfg.progress, videos=videos, estimator=cfg.checkpoint,
         )
         # the environment's overrides (``+env.task_kwargs.grip_force=40``): a report must say what it measured
-        info = {"agent": name, "task_kwargs": OmegaConf.to_container(cfg.env.task_kwargs, resolve=True)}
+        info = {"agent": name, "task_kwargs": task_kwargs}
         if name in ESTIMATOR_AGENTS:
             info["estimator"] = str(estimator_file(name, cfg.checkpoint))
         default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_case{cfg.case}.json"

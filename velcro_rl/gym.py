@@ -12,15 +12,15 @@ Importing this module registers one Gymnasium environment per named environment 
 
 Each id maps to :class:`VelcroPeelEnv`, a thin adapter of the same dm_control environment that the
 TorchRL pipeline wraps: one step is one primitive move (no macro-actions, no normalisation: add
-Gymnasium wrappers as you need). Observations are a ``Dict`` of ``tactile`` (``[15, 12]`` float32:
-both fingertips' force and torque, 30 Hz over the move) and ``position`` (``[6]``: gripper xyz and
-its hinges' deviation from the grasp orientation, see ``velcro_rl.envs.spec.POSITION``); the action is ``Discrete(6)`` (``+x, -x, +y, -y, +z, -z``, 1.5 cm each); the
-reward is the number of hooks broken by the move. ``terminated`` on success, a lost hold or a
-flagged divergence; ``truncated`` at the 200-move limit. ``info`` carries ``outcome`` (``"running"``,
-``"success"``, ``"lost_hold"``, ``"diverged"``, ``"time_limit"``), ``peeled`` (fraction) and
-``geometry``. Keyword arguments of :func:`gymnasium.make` other than ``render_mode``, ``width``,
-``height`` and ``camera`` go to :func:`velcro_rl.envs.load` (``delta``, ``max_actions``,
-``grip_force``, ...).
+Gymnasium wrappers as you need). Observations are a ``Dict`` of ``tactile`` (``[15, 12]`` float32: both
+fingertips' force and torque, 30 Hz over the move) and ``position`` (``[6]``: gripper xyz and its
+hinges' deviation from the grasp orientation, see ``velcro_rl.envs.spec.POSITION``); the action is
+``Discrete(6)`` (``+x, -x, +y, -y, +z, -z``, 1.5 cm each); the reward is the number of hooks broken by
+the move. ``terminated`` on success, a lost hold or a flagged divergence; ``truncated`` at the 200-move
+limit. ``info`` carries ``outcome`` (``"running"``, ``"success"``, ``"lost_hold"``, ``"diverged"``,
+``"time_limit"``), ``peeled`` (fraction) and ``geometry``. Keyword arguments of :func:`gymnasium.make`
+other than ``render_mode``, ``width``, ``height`` and ``camera`` go to :func:`velcro_rl.envs.load`
+(``delta``, ``max_actions``, ``grip_force``, ...).
 """
 
 from __future__ import annotations
