@@ -273,6 +273,8 @@ class Trainer:
         primer = self.qnet.make_primer()
         primers = [primer] if primer is not None else []
         factory = train_factory(self.loader, self.env_cfg.name, self.env_cfg.task_kwargs)
+        if self.qnet_cfg.symmetry == "c4" and env_cfg.normalize:
+            norm_state = self._quarter_turn_norm_state(norm_state, env_cfg, factory)
         if c.train.async_collection or c.collector.backend == "ray":
             # The env lives in the collector's worker process(es); the statistics are fixed here first.
             from velcro_rl.envs.torchrl_env import estimate_normalizer_state
@@ -325,6 +327,21 @@ class Trainer:
                 **{k: self.counters[k] for k in ("frames", "episodes", "updates", "batches")},
             )
         self._built = True
+
+    def _quarter_turn_norm_state(self, norm_state, env_cfg, factory) -> dict:
+        """Statistics for a quarter-turn-averaged network: estimated here and made symmetric on a fresh
+        run; on resume the checkpoint's, which must already be symmetric."""
+        from velcro_rl.envs.torchrl_env import estimate_normalizer_state
+        from velcro_rl.modules.symmetry import is_quarter_turn_symmetric, quarter_turn_norm_state
+
+        if norm_state is None:
+            return quarter_turn_norm_state(estimate_normalizer_state(env_cfg, factory))
+        if not is_quarter_turn_symmetric(norm_state):
+            raise ValueError(
+                "agent.qnet.symmetry=c4 needs quarter-turn-symmetric normalisation statistics, and the "
+                "checkpoint's are not (was it trained without the symmetry?)"
+            )
+        return norm_state
 
     def _make_collector(self):
         from torchrl.collectors import Collector

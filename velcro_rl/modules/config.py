@@ -8,6 +8,7 @@ from typing import List
 from velcro_rl.envs.spec import NUM_ACTIONS, TACTILE_CHANNELS
 
 NORMS = ("layer", "batch", "none")
+SYMMETRIES = ("none", "c4")
 
 
 @dataclass
@@ -33,6 +34,11 @@ class QNetConfig:
         tactile_channels: columns of a tactile sample (12).
         position_dim: size of ``"position"`` (6).
         action_dim: number of discrete primitives (6).
+        symmetry: ``"none"``, or ``"c4"``: the Q-values are averaged over the four quarter turns about
+            the world's vertical, ``Q(o, a) = mean_k Q'(g_k o, g_k a)``, so whatever the network learns
+            for one heading quadrant holds in all four (:mod:`velcro_rl.modules.symmetry`). Costs about
+            four times the network's compute; needs quarter-turn-symmetric normalisation statistics
+            (the trainer makes them).
     """
 
     use_tactile: bool = True
@@ -48,8 +54,11 @@ class QNetConfig:
     tactile_channels: int = TACTILE_CHANNELS
     position_dim: int = 6
     action_dim: int = NUM_ACTIONS
+    symmetry: str = "none"
 
     def __post_init__(self) -> None:
+        if self.symmetry not in SYMMETRIES:
+            raise ValueError(f"QNetConfig.symmetry must be one of {SYMMETRIES}, got {self.symmetry!r}")
         if self.norm not in NORMS:
             raise ValueError(f"QNetConfig.norm must be one of {NORMS}, got {self.norm!r}")
         if not (self.use_tactile or self.use_position):
@@ -90,4 +99,4 @@ class ExplorationConfig:
             raise ValueError("ExplorationConfig: annealing_frames and exp_episodes must be positive")
 
 
-__all__ = ["QNetConfig", "ExplorationConfig", "NORMS", "SCHEDULES"]
+__all__ = ["QNetConfig", "ExplorationConfig", "NORMS", "SCHEDULES", "SYMMETRIES"]

@@ -48,7 +48,7 @@ class QNetwork(TensorDictSequential):
     @property
     def lstm_module(self) -> LSTMModule | None:
         """The decision-level :class:`~torchrl.modules.LSTMModule`, or ``None`` for a reactive net."""
-        for m in self.module:
+        for m in self.modules():  # nested: the quarter-turn wrapper holds the LSTM one level down
             if isinstance(m, LSTMModule):
                 return m
         return None
@@ -71,12 +71,40 @@ class QNetwork(TensorDictSequential):
         Returns ``None`` for a reactive network (no memory, nothing to prime).
         """
         lstm = self.lstm_module
-        return None if lstm is None else lstm.make_tensordict_primer()
+        if lstm is None:
+            return None
+        if self.cfg.symmetry == "c4":
+            from velcro_rl.modules.symmetry import quarter_turn_primer
+
+            return quarter_turn_primer(lstm)
+        return lstm.make_tensordict_primer()
 
 
 def build_q_network(cfg: QNetConfig | None = None) -> QNetwork:
-    """Build the Q-network described by ``cfg`` (see :class:`QNetwork` for keys)."""
+    """Build the Q-network described by ``cfg`` (see :class:`QNetwork` for keys).
+
+    With ``cfg.symmetry == "c4"`` the value modules are wrapped in
+    :class:`~velcro_rl.modules.symmetry.QuarterTurnAverage` (the stored LSTM state then has shape
+    ``[..., 4, 1, lstm_hidden]``, one per quarter turn, and the intermediates stay inside the wrapper).
+    """
     cfg = cfg or QNetConfig()
+    modules = value_modules(cfg)
+    if cfg.symmetry == "c4":
+        from velcro_rl.modules.symmetry import QuarterTurnAverage
+
+        modules = [QuarterTurnAverage(TensorDictSequential(*modules), recurrent=cfg.recurrent)]
+    modules.append(
+        QValueModule(
+            action_space="one_hot",
+            action_value_key=ACTION_VALUE,
+            out_keys=[ACTION, ACTION_VALUE, CHOSEN_ACTION_VALUE],
+        )
+    )
+    return QNetwork(cfg, *modules)
+
+
+def value_modules(cfg: QNetConfig) -> list[TensorDictModule]:
+    """The modules from the observations to ``"action_value"`` (everything but the greedy selection)."""
     modules: list[TensorDictModule] = []
     trunk_keys: list = []
     width = 0
@@ -106,11 +134,4 @@ def build_q_network(cfg: QNetConfig | None = None) -> QNetwork:
         DuelingHead(head_width, cfg.action_dim) if cfg.dueling else nn.Linear(head_width, cfg.action_dim)
     )
     modules.append(TensorDictModule(head, in_keys=[head_in_key], out_keys=[ACTION_VALUE]))
-    modules.append(
-        QValueModule(
-            action_space="one_hot",
-            action_value_key=ACTION_VALUE,
-            out_keys=[ACTION, ACTION_VALUE, CHOSEN_ACTION_VALUE],
-        )
-    )
-    return QNetwork(cfg, *modules)
+    return modules

@@ -57,6 +57,11 @@ def _boundary_auxiliary(qnet: TensorDictModule, weight: float) -> tuple[Boundary
     qcfg = getattr(qnet, "cfg", None)
     if qcfg is None:
         raise TypeError("loss.aux_boundary_weight > 0 needs a velcro_rl QNetwork (build_q_network)")
+    if qcfg.symmetry != "none":
+        raise ValueError(
+            "loss.aux_boundary_weight > 0 reads the network's memory, which agent.qnet.symmetry="
+            f"{qcfg.symmetry} keeps inside its four turned copies: use one or the other"
+        )
     if qcfg.recurrent:
         return BoundaryAuxiliary(qcfg.lstm_hidden, weight), Q_MEMORY
     return BoundaryAuxiliary(qcfg.mlp_hidden[-1], weight), Q_EMBEDDING
