@@ -187,6 +187,19 @@ def test_resume_rejects_group_change(tmp_path):
     assert apply_leaf_overrides(cfg, ["train.max_minutes=5", "resume=/x"]).train.max_minutes == 5
 
 
+def test_resume_rejects_a_changed_network():
+    """The checkpoint's weights fix agent.qnet: a different value is refused by name; the same passes."""
+    from velcro_rl.train import apply_leaf_overrides, schema_config
+
+    cfg = schema_config({})
+    with pytest.raises(ValueError, match="agent.qnet.symmetry"):
+        apply_leaf_overrides(cfg, ["agent.qnet.symmetry=c4"])
+    with pytest.raises(ValueError, match="agent.qnet.lstm_hidden"):
+        apply_leaf_overrides(cfg, ["agent.qnet.lstm_hidden=64"])
+    same = apply_leaf_overrides(cfg, [f"agent.qnet.lstm_hidden={cfg.agent.qnet.lstm_hidden}", "agent.qnet.symmetry=none"])
+    assert same.agent.qnet.symmetry == "none"
+
+
 def test_corrupt_checkpoint_gives_clear_error(tmp_path):
     ck.save_checkpoint(tmp_path, 1, {"x": torch.ones(3)})
     path = ck.save_checkpoint(tmp_path, 2, {"x": torch.zeros(3)})

@@ -101,7 +101,8 @@ def apply_leaf_overrides(cfg: DictConfig, overrides: Sequence[str], saved_groups
     Leaf overrides (``train.max_minutes=120``) change the saved value. Group selections (``env=``,
     ``agent=``, ``obs=``, ``logger=``, ``experiment=``, ``tau=``) may be repeated from the original command
     line: one equal to the run's own selection (``saved_groups``, default: read off ``cfg``) passes, a
-    different one raises ``ValueError`` naming the group and both values.
+    different one raises ``ValueError`` naming the group and both values. So does a changed
+    ``agent.qnet.*`` value: the checkpoint's weights fix the network.
     """
     known = group_selections(cfg) if saved_groups is None else {**group_selections(cfg), **saved_groups}
     cfg = cfg.copy()
@@ -123,7 +124,14 @@ def apply_leaf_overrides(cfg: DictConfig, overrides: Sequence[str], saved_groups
                     "train.max_minutes can change"
                 )
             continue
-        OmegaConf.update(cfg, key, OmegaConf.create({"v": _parse_value(value)})["v"], merge=False)
+        new_value = OmegaConf.create({"v": _parse_value(value)})["v"]
+        if key.startswith("agent.qnet.") and OmegaConf.select(cfg, key) != new_value:
+            # the saved weights fix the network: a different shape could not load them
+            raise ValueError(
+                f"cannot change {key} when resuming: the run's network was built with "
+                f"{key}={OmegaConf.select(cfg, key)} and its checkpoint holds those weights; start a new run instead"
+            )
+        OmegaConf.update(cfg, key, new_value, merge=False)
     return schema_config(cfg)
 
 
