@@ -2,7 +2,8 @@
 
 Public API:
     QNetConfig, build_q_network, QNetwork, TactileEncoder, TactileSequenceNet,
-    ExplorationConfig, build_exploration, EpsilonSchedule.
+    ExplorationConfig, build_exploration, EpsilonSchedule,
+    QuarterTurnAverage (``QNetConfig(symmetry="c4")``).
 """
 
 from velcro_rl.modules.config import ExplorationConfig, QNetConfig
@@ -17,6 +18,7 @@ from velcro_rl.modules.qnet import (
     QNetwork,
     build_q_network,
 )
+from velcro_rl.modules.symmetry import QuarterTurnAverage
 from velcro_rl.modules.tactile import TACTILE_FEATURE, TACTILE_MASK, TactileEncoder, TactileSequenceNet
 
 __all__ = [
@@ -34,6 +36,7 @@ __all__ = [
     "FlatBatchNorm1d",
     "QNetConfig",
     "QNetwork",
+    "QuarterTurnAverage",
     "TactileEncoder",
     "TactileSequenceNet",
     "build_exploration",
