@@ -253,3 +253,14 @@ def test_open_loop_law_quick(tmp_path):
     for reading in ("steady", "finite"):
         rates = [holds[h]["open_loop"][reading] for h in sorted(holds, key=float)]
         assert rates == sorted(rates)  # a stronger pinch widens the cone
+
+
+def test_symmetry_cost_times_both_networks():
+    """benchmarks/symmetry_cost.py runs and reports both networks' update and act times."""
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "symmetry_cost.py"), "--repeats", "1",
+                           "--batch", "4"], capture_output=True, text=True, timeout=280, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    for key in ("update_ms_none", "update_ms_c4", "act_ms_none", "act_ms_c4"):
+        assert out[key] > 0
+    assert out["update_ratio_c4_over_none"] == round(out["update_ms_c4"] / out["update_ms_none"], 2)
