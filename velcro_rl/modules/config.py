@@ -81,6 +81,10 @@ class ExplorationConfig:
         eps_init, eps_end, annealing_frames: linear schedule.
         exp_floor, exp_scale, exp_episodes: exponential schedule.
         action_dim: number of discrete primitives (the random action is a one-hot of this size).
+        repeat_mu: 0 (default): plain epsilon-greedy, one random decision at a time. ``> 0``:
+            epsilon-z-greedy, a random primitive held for ``n ~ zeta(repeat_mu)`` decisions
+            (:class:`velcro_rl.modules.exploration.TemporallyExtendedEGreedy`; the paper's value is 2).
+        repeat_max: the longest repetition, in decisions.
     """
 
     schedule: str = "exponential"
@@ -91,8 +95,12 @@ class ExplorationConfig:
     exp_scale: float = 0.949
     exp_episodes: float = 500.0
     action_dim: int = NUM_ACTIONS
+    repeat_mu: float = 0.0
+    repeat_max: int = 20
 
     def __post_init__(self) -> None:
+        if self.repeat_mu < 0 or self.repeat_max < 1:
+            raise ValueError("ExplorationConfig: repeat_mu must be >= 0 and repeat_max >= 1")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"ExplorationConfig.schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.annealing_frames <= 0 or self.exp_episodes <= 0:
