@@ -99,11 +99,9 @@ def test_trains_on_the_real_simulator_with_asynchronous_collection(tmp_path):
     """exploration.repeat_mu=2 through the collector worker (its eps arrives with the weights)."""
     from velcro_rl.train import train
 
-    overrides = ["env=case2", "logger=none", "exploration.repeat_mu=2.0", "env.norm_steps=10",
-                 "train.total_frames=20", "train.frames_per_batch=10", "train.learning_starts=10",
-                 "train.updates_per_batch=1", "train.progress=false", "replay.batch_size=4",
-                 "eval.every_frames=0", "eval.episodes=1", "checkpoint.every_frames=0",
-                 "+env.task_kwargs.max_actions=6"]
+    from tiny_training import TINY_REAL
+
+    overrides = [*TINY_REAL, "exploration.repeat_mu=2.0"]
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose("train", overrides=overrides)
     summary = train(cfg, run_dir=tmp_path)

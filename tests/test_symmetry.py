@@ -129,11 +129,9 @@ def test_trains_and_evaluates_on_the_real_simulator(tmp_path):
     from velcro_rl.evaluate import evaluate_checkpoint, test_geometries
     from velcro_rl.train import train
 
-    overrides = ["env=case2", "logger=none", "agent.qnet.symmetry=c4", "env.norm_steps=10",
-                 "train.total_frames=20", "train.frames_per_batch=10", "train.learning_starts=10",
-                 "train.updates_per_batch=1", "train.progress=false", "replay.batch_size=4",
-                 "eval.every_frames=0", "eval.episodes=1", "checkpoint.every_frames=0",
-                 "train.async_collection=false", "+env.task_kwargs.max_actions=6"]
+    from tiny_training import TINY_REAL
+
+    overrides = [*TINY_REAL, "agent.qnet.symmetry=c4", "train.async_collection=false"]
     with initialize_config_dir(config_dir=CONF, version_base=None):
         cfg = compose("train", overrides=overrides)
     summary = train(cfg, run_dir=tmp_path)
