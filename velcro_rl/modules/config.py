@@ -36,9 +36,10 @@ class QNetConfig:
         action_dim: number of discrete primitives (6).
         symmetry: ``"none"``, or ``"c4"``: the Q-values are averaged over the four quarter turns about
             the world's vertical, ``Q(o, a) = mean_k Q'(g_k o, g_k a)``, so whatever the network learns
-            for one heading quadrant holds in all four (:mod:`velcro_rl.modules.symmetry`). Costs about
-            four times the network's compute; needs quarter-turn-symmetric normalisation statistics
-            (the trainer makes them).
+            for one heading quadrant holds in all four (:mod:`velcro_rl.modules.symmetry`). The network
+            runs on four copies (``benchmarks/symmetry_cost.py``: 2.8 x per update, 1.8 x per
+            collection step); needs quarter-turn-symmetric normalisation statistics (the trainer
+            makes them).
     """
 
     use_tactile: bool = True

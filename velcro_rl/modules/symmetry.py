@@ -33,7 +33,6 @@ from velcro_rl.envs import frames, spec
 
 TURNS = 4
 _ACTION_VALUE = "action_value"
-_IS_INIT = "is_init"
 # observation key -> number of 3-vectors in its last dimension
 _VECTOR_KEYS = {spec.TACTILE: spec.TACTILE_CHANNELS // 3, spec.POSITION: 2}
 
@@ -48,9 +47,13 @@ def _frame_index() -> torch.Tensor:
     return index
 
 
+# built once: the collector's policy turns every observation four times per decision
+_ROTATIONS = torch.stack([torch.as_tensor(frames.turn_matrix(k), dtype=torch.float32) for k in range(TURNS)])
+
+
 def turn_vectors(x: torch.Tensor, turns: int) -> torch.Tensor:
     """``x [..., 3 m]`` (``m`` stacked 3-vectors) expressed in the frame turned by ``turns`` quarter turns."""
-    rot = torch.as_tensor(frames.turn_matrix(turns), dtype=x.dtype, device=x.device)
+    rot = _ROTATIONS[int(turns) % TURNS].to(dtype=x.dtype, device=x.device)
     return (x.reshape(*x.shape[:-1], -1, 3) @ rot).reshape(x.shape)
 
 
@@ -71,6 +74,8 @@ class QuarterTurnAverage(TensorDictModuleBase):
     def __init__(self, value_net: TensorDictSequential, recurrent: bool):
         super().__init__()
         self.value_net = value_net
+        # a plain list, so the LSTM is not registered twice (it lives in value_net)
+        self._lstm = [m for m in value_net.modules() if isinstance(m, LSTMModule)][:1]
         if recurrent != (self.lstm is not None):
             raise ValueError("QuarterTurnAverage: `recurrent` does not match the wrapped network")
         self.state_keys = [] if self.lstm is None else list(self.lstm.in_keys[1:3])
@@ -80,8 +85,8 @@ class QuarterTurnAverage(TensorDictModuleBase):
 
     @property
     def lstm(self) -> LSTMModule | None:
-        """The wrapped decision LSTM (not registered twice: it lives in ``value_net``)."""
-        return next((m for m in self.value_net.modules() if isinstance(m, LSTMModule)), None)
+        """The wrapped decision LSTM, or ``None``."""
+        return self._lstm[0] if self._lstm else None
 
     def _turn_axis(self, lead: torch.Size) -> int:
         # The LSTM in recurrent mode reads time as the last batch dimension: the turn goes before it.
