@@ -22,6 +22,7 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from velcro_rl.demonstrations import DemoConfig
 from velcro_rl.envs.torchrl_env import EnvConfig
 from velcro_rl.modules.config import ExplorationConfig, QNetConfig
 from velcro_rl.objectives import DQNConfig
@@ -233,6 +234,7 @@ class TrainConfig:
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     loss: DQNConfig = field(default_factory=DQNConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
+    demo: DemoConfig = field(default_factory=DemoConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     train: LoopConfig = field(default_factory=LoopConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)

@@ -240,6 +240,9 @@ class Trainer:
         self.explore_cfg = to_dataclass(ExplorationConfig, c.exploration)
         self.loss_cfg = to_dataclass(DQNConfig, c.loss)
         self.replay_cfg = to_dataclass(ReplayConfig, c.replay)
+        from velcro_rl.demonstrations import DemoConfig
+
+        self.demo_cfg = to_dataclass(DemoConfig, c.demo)
         if self.loss_cfg.aux_boundary_weight > 0:
             # the auxiliary head regresses the simulator's boundary: the training env must report it
             # (privileged entries; the policy never reads them, evaluation envs do not get them)
@@ -268,7 +271,8 @@ class Trainer:
 
         self.qnet = build_q_network(self.qnet_cfg).to(self.device)
         self.explore_policy, self.schedule = build_exploration(self.qnet.policy, self.explore_cfg)
-        self.loss_module, self.target_updater = make_loss(self.qnet, self.loss_cfg)
+        self.loss_module, self.target_updater = make_loss(self.qnet, self.loss_cfg, expert_margin=self.demo_cfg.margin,
+                                                          expert_weight=self.demo_cfg.margin_weight)
         self.loss_module.to(self.device)
         self.optimizer = make_optimizer(self.loss_module.parameters(), c.optim)
         self.replay = make_replay_buffer(self.replay_cfg)
@@ -301,6 +305,7 @@ class Trainer:
         else:
             self.env = make_env(env_cfg, policy_primers=primers, norm_state=norm_state, dm_env_factory=factory)
             self.norm_state = normalizer_state(self.env)
+        self.demos = self._record_demonstrations(env_cfg, primers) if self.demo_cfg.episodes else None
         if rs is not None:
             ckpt_lib.restore_rng_state(rs["rng"])
 
@@ -350,6 +355,34 @@ class Trainer:
                 "checkpoint's are not (was it trained without the symmetry?)"
             )
         return norm_state
+
+    def _record_demonstrations(self, env_cfg, primers):
+        """The run's demonstrations (``demo.*``), recorded in this process through the agent's own env
+        pipeline with the run's frozen statistics, on geometries of their own (``DEMO_SEED_OFFSET``).
+        The same on every (re)start of a run: the seed does not depend on the restart count."""
+        from velcro_rl.demonstrations import DEMO_SEED_OFFSET, collect_demonstrations, demonstration_summary
+        from velcro_rl.envs.torchrl_env import make_env
+        from velcro_rl.factories import train_factory
+
+        d = self.demo_cfg
+        kwargs = {**self.env_cfg.task_kwargs, "privileged": True}
+        demo_cfg = dataclasses.replace(env_cfg, seed=self.env_cfg.seed + DEMO_SEED_OFFSET, task_kwargs=kwargs,
+                                       num_workers=1)
+        t0 = time.monotonic()
+        env = make_env(demo_cfg, policy_primers=primers, norm_state=self.norm_state,
+                       dm_env_factory=train_factory(self.loader, self.env_cfg.name, kwargs))
+        try:
+            demos = collect_demonstrations(env, d.episodes, d.demonstrator, seed=demo_cfg.seed,
+                                           successful_only=d.successful_only,
+                                           max_attempts=int(d.max_attempts_factor * d.episodes),
+                                           progress=bool(self.cfg.train.progress))
+        finally:
+            env.close()
+        summary = demonstration_summary(demos)
+        self._event("demonstrations", seconds=time.monotonic() - t0, **summary)
+        log.info("recorded %d demonstrations (%s, %d decisions) in %.0f s", len(demos), d.demonstrator,
+                 summary["decisions"], time.monotonic() - t0)
+        return demos
 
     def _make_collector(self):
         from torchrl.collectors import Collector
@@ -518,16 +551,24 @@ class Trainer:
         return {"time/decisions": float(n["frames"]), "time/episodes": float(n["episodes"]),
                 "time/train_minutes": float(n["train_seconds"]) / 60.0}
 
-    def _update(self) -> dict[str, float]:
+    def _update(self, updates: int | None = None, demonstrations_only: bool = False) -> dict[str, float]:
+        """``updates`` (default ``train.updates_per_batch``) optimiser steps on replay slices, plus
+        ``demo.rows_per_update`` whole demonstrations each when the run has them; with
+        ``demonstrations_only`` on demonstrations alone (the pre-training phase)."""
         from torchrl.modules import set_recurrent_mode
 
         c = self.cfg
         stats: dict[str, list[float]] = {"loss": [], "td_error": [], "q_value": [], "grad_norm": []}
-        for _ in range(int(c.train.updates_per_batch)):
-            sample = self.replay.sample().to(self.device)
+        for _ in range(int(c.train.updates_per_batch) if updates is None else int(updates)):
+            sample = None if demonstrations_only else self.replay.sample().to(self.device)
             with set_recurrent_mode(True):
-                out = self.loss_module(sample)
-            loss = out["loss"]
+                out = self.loss_module(sample) if sample is not None else None
+                demo = None
+                if self.demos is not None:
+                    demo = self.loss_module(self.demos.sample(self.demo_cfg.rows_per_update).to(self.device))
+            if out is None:  # pre-training: the demonstrations' loss is the loss
+                out, demo = demo, None
+            loss = out["loss"] if demo is None else out["loss"] + demo["loss"]
             self.optimizer.zero_grad(set_to_none=True)
             finite = bool(torch.isfinite(loss)) and bool(torch.isfinite(out["q_value"]).all())
             if finite:
@@ -548,7 +589,8 @@ class Trainer:
             self._nonfinite_in_row = 0
             self.optimizer.step()
             self.target_updater.step()
-            self.replay.update_priority(sample)  # a no-op for a uniform buffer
+            if sample is not None:
+                self.replay.update_priority(sample)  # a no-op for a uniform buffer
             self.counters["updates"] += 1
             stats["loss"].append(float(loss.detach()))
             stats["td_error"].append(float(out["td_error"]))
@@ -557,6 +599,10 @@ class Trainer:
             for key in out.keys():  # the boundary auxiliary's loss and errors (loss.aux_boundary_weight)
                 if key.startswith("aux_"):
                     stats.setdefault(key, []).append(float(out[key]))
+            for part in (out, demo):  # demonstrations: the margin loss and the greedy agreement
+                if part is not None and "margin_loss" in part.keys():
+                    stats.setdefault("demo_margin_loss", []).append(float(part["margin_loss"]))
+                    stats.setdefault("demo_agreement", []).append(float(part["expert_agreement"]))
         metrics = {f"train/{k}": sum(v) / len(v) for k, v in stats.items() if v}
         metrics["train/skipped_updates"] = float(self.counters["skipped_updates"])
         limit = int(c.train.skip_nonfinite)
@@ -632,6 +678,8 @@ class Trainer:
 
             total = t.total_frames if t.total_frames is not None else None
             bar = tqdm(total=total, initial=n["frames"], desc=self.exp_name, unit="dec", dynamic_ncols=True)
+        if self.demos is not None and n["updates"] == 0 and self.demo_cfg.pretrain_updates:
+            self._pretrain()
         self._last_ckpt_time = time.monotonic()
         start_frames = n["frames"]
         start_seconds = n["train_seconds"]
@@ -725,6 +773,17 @@ class Trainer:
             log.warning("final checkpoint %s (%d decisions); continue with: python -m velcro_rl.train resume=%s",
                         path, n["frames"], self.run_dir)
         return summary
+
+    def _pretrain(self) -> None:
+        """DQfD's pre-training: ``demo.pretrain_updates`` updates on the demonstrations alone, logged
+        at decision 0 (they count in ``updates``)."""
+        t0 = time.monotonic()
+        metrics = self._update(self.demo_cfg.pretrain_updates, demonstrations_only=True)
+        metrics["time/pretrain_seconds"] = time.monotonic() - t0
+        self.logger.log({f"pretrain/{k.split('/', 1)[1]}" if k.startswith("train/") else k: v
+                         for k, v in metrics.items()}, step=self.counters["frames"], axes=self._axes())
+        self._event("pretrain", updates=int(self.demo_cfg.pretrain_updates), seconds=time.monotonic() - t0,
+                    **{k: metrics[k] for k in ("train/demo_agreement", "train/loss") if k in metrics})
 
     def request_stop(self, signum: int | None = None) -> None:
         """Stop after the current iteration with a final checkpoint (signal handlers call this)."""

@@ -24,13 +24,15 @@ def make_target_updater(loss_module: SequenceDQNLoss, cfg: DQNConfig) -> TargetN
     return SoftUpdate(loss_module, tau=cfg.soft_tau)
 
 
-def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None) -> tuple[SequenceDQNLoss, TargetNetUpdater]:
+def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None, expert_margin: float = 1.0,
+              expert_weight: float = 1.0) -> tuple[SequenceDQNLoss, TargetNetUpdater]:
     """``(loss_module, target_updater)`` for a Q-network (e.g. from ``build_q_network``).
 
     Optimise ``loss_module.parameters()`` (it holds the online network's parameters, shared with
     ``qnet`` so the collector's policy follows training, plus the second network for
     ``clipped_double_q``); target parameters are buffers, changed only by ``target_updater.step()``.
-    Feed the loss ``[B, T]`` slices (``SequenceReplay.sample()``).
+    Feed the loss ``[B, T]`` slices (``SequenceReplay.sample()``). ``expert_margin`` /
+    ``expert_weight``: the large-margin loss on demonstration rows (``velcro_rl.demonstrations``).
     """
     cfg = cfg or DQNConfig()
     auxiliary, feature_key = None, "q_memory"
@@ -46,6 +48,8 @@ def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None) -> tuple[Seq
         n_step=cfg.n_step,
         auxiliary=auxiliary,
         feature_key=feature_key,
+        expert_margin=expert_margin,
+        expert_weight=expert_weight,
     )
     return loss, make_target_updater(loss, cfg)
 

@@ -18,6 +18,8 @@ from velcro_rl.objectives.targets import n_step_td_target
 
 VALID = "valid"
 """Replay key: bool ``[B, T, 1]``, False on padding steps (see ``velcro_rl.replay``)."""
+EXPERT = "expert"
+"""Demonstration rows' key: bool ``[B, T, 1]``, True on a demonstrator's decision (``velcro_rl.demonstrations``)."""
 
 
 def rnn_state_keys(net: nn.Module) -> list[tuple]:
@@ -59,6 +61,9 @@ class SequenceDQNLoss(LossModule):
       short, padded episodes still contribute. Steps with ``"valid"`` False (padding) are excluded.
     * ``clipped_double_q``: a second online network (and target); both regress on
       ``r + gamma^k (1 - term) min_i Q_i_target(s', a_i*)``.
+    * ``expert_margin`` / ``expert_weight``: on decisions marked ``"expert"`` (demonstrations), DQfD's
+      large-margin loss ``max_a [Q(s, a) + margin (a != a_E)] - Q(s, a_E)`` (Hester et al. 2018),
+      weighted and added to ``"loss"``; rows without the key are unaffected.
     * ``auxiliary`` (optional, :class:`~velcro_rl.objectives.boundary_aux.BoundaryAuxiliary`): a head
       on the online network's ``feature_key`` (the decision LSTM's output) regresses the privileged
       peeling boundary at the same steps the TD loss uses; its loss is added to ``"loss"``.
@@ -84,6 +89,7 @@ class SequenceDQNLoss(LossModule):
         n_step: decisions summed before bootstrapping, inside the slice (``n_step_td_target``).
         value_network2: second network for ``clipped_double_q`` (default: a re-initialised deep copy).
         auxiliary: optional boundary-prediction head and loss (its parameters are this module's).
+        expert_margin, expert_weight: the large-margin loss on demonstration decisions (see above).
         feature_key: the network's intermediate entry the auxiliary head reads (``"q_memory"``).
     """
 
@@ -121,8 +127,14 @@ class SequenceDQNLoss(LossModule):
         n_step: int = 1,
         auxiliary: nn.Module | None = None,
         feature_key: str = "q_memory",
+        expert_margin: float = 1.0,
+        expert_weight: float = 1.0,
     ):
         super().__init__()
+        if not (expert_margin >= 0 and expert_weight >= 0):
+            raise ValueError("expert_margin and expert_weight must be >= 0")
+        self.expert_margin = float(expert_margin)
+        self.expert_weight = float(expert_weight)
         if loss_function not in ("huber", "l2"):
             raise ValueError(f"loss_function must be 'huber' or 'l2', got {loss_function!r}")
         self.obs_keys = observation_keys(value_network)
@@ -244,11 +256,12 @@ class SequenceDQNLoss(LossModule):
 
         seq = self._sequence(td, valid)
         next_values, chosen = [], []
-        memory = None
+        memory = q_online = None
         for i, name in enumerate(self._networks):
             want = self.auxiliary is not None and i == 0
             q, feat = self._action_values(name, getattr(self, name + "_params"), seq, grad=True, features=want)
             memory = feat if want else memory
+            q_online = q if i == 0 else q_online
             q_tgt, _ = self._action_values(name, getattr(self, "target_" + name + "_params"), seq, grad=False)
             chosen.append((q[:, :T] * action).sum(-1, keepdim=True))
             selector = q[:, 1:].detach() if self.double_dqn else q_tgt[:, 1:]
@@ -274,6 +287,12 @@ class SequenceDQNLoss(LossModule):
                 elem = F.mse_loss(c, target, reduction="none")
             loss = loss + (elem * weight).sum() / denom
         extra = {}
+        expert = td.get(EXPERT, None)
+        if expert is not None:
+            margin_loss, agreement = self._margin_loss(q_online[:, :T], action, expert.reshape(B, T) & (mask[..., 0] > 0))
+            loss = loss + self.expert_weight * margin_loss
+            extra["margin_loss"] = margin_loss.detach()
+            extra["expert_agreement"] = agreement
         if self.auxiliary is not None:
             aux, errors = self.auxiliary(memory[:, :T], td, mask)
             loss = loss + aux
@@ -293,6 +312,16 @@ class SequenceDQNLoss(LossModule):
             },
             batch_size=[],
         )
+
+    def _margin_loss(self, q: torch.Tensor, action: torch.Tensor, expert: torch.Tensor):
+        """DQfD's large-margin loss over the ``expert`` decisions of ``q`` ``[B, T, A]``, and the share of
+        those decisions where the greedy action is the demonstrator's."""
+        n = expert.sum().clamp(min=1).to(q.dtype)
+        q_expert = (q * action).sum(-1)
+        margins = self.expert_margin * (1.0 - action)
+        elem = (q + margins).max(-1).values - q_expert
+        agree = (q.argmax(-1) == action.argmax(-1)) & expert
+        return (elem * expert).sum() / n, (agree.sum() / n).detach()
 
     def _check_rows(self, td: TensorDictBase, valid: torch.Tensor, terminated: torch.Tensor) -> None:
         done = td.get(("next", self.tensor_keys.done), None)
