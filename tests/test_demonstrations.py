@@ -47,7 +47,7 @@ def test_recorded_episodes_are_padded_whole_episodes(fake_velcro_factory):
     env, _ = _fake_env(fake_velcro_factory)
     demos = collect_demonstrations(env, 3, successful_only=False)
     td = demos.episodes
-    assert td.shape[0] == 3 and int(demos.lengths.max()) == td.shape[1]
+    assert td.shape[0] == 3 and demos.attempts == 3 and int(demos.lengths.max()) == td.shape[1]
     for i, n in enumerate(demos.lengths.tolist()):
         assert bool(td["is_init"][i, 0]) and not bool(td["is_init"][i, 1:n].any())
         assert td["valid"][i, :n].all() and not td["valid"][i, n:].any()

@@ -125,11 +125,13 @@ class DemonstrationSet:
             is True on them.
         success: per episode, whether the demonstrator peeled the strip.
         lengths: decisions per episode.
+        attempts: episodes recorded in all, the discarded ones included.
     """
 
     episodes: TensorDict
     success: torch.Tensor
     lengths: torch.Tensor
+    attempts: int = 0
 
     def __len__(self) -> int:
         return int(self.episodes.shape[0])
@@ -196,10 +198,10 @@ def collect_demonstrations(
     if len(kept) < int(episodes):
         raise RuntimeError(f"{demonstrator} peeled only {len(kept)} of {tried} demonstration episodes "
                            f"(wanted {episodes}); does it work on this env?")
-    return _pad(kept, torch.tensor(success))
+    return _pad(kept, torch.tensor(success), tried)
 
 
-def _pad(rollouts: list[TensorDictBase], success: torch.Tensor) -> DemonstrationSet:
+def _pad(rollouts: list[TensorDictBase], success: torch.Tensor, attempts: int) -> DemonstrationSet:
     lengths = torch.tensor([int(td.shape[0]) for td in rollouts])
     width = int(lengths.max())
     rows = []
@@ -211,12 +213,12 @@ def _pad(rollouts: list[TensorDictBase], success: torch.Tensor) -> Demonstration
         row.set(VALID, valid)
         row.set(EXPERT, valid.unsqueeze(-1).clone())
         rows.append(row)
-    return DemonstrationSet(torch.stack(rows, 0).contiguous(), success, lengths)
+    return DemonstrationSet(torch.stack(rows, 0).contiguous(), success, lengths, int(attempts))
 
 
 def demonstration_summary(demos: DemonstrationSet) -> dict[str, Any]:
     """Counts for the run's events and logs."""
-    return {"episodes": len(demos), "decisions": demos.decisions,
+    return {"episodes": len(demos), "attempts": demos.attempts, "decisions": demos.decisions,
             "mean_decisions": float(demos.lengths.float().mean()),
             "success": float(demos.success.float().mean())}
 
