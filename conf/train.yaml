@@ -17,6 +17,9 @@ defaults:
 tau: 8
 env:
   tau: ${tau}
+  # The run's seed seeds its environment's geometry stream too (before 2026-12-20 it did not: every
+  # run drew env seed 0's geometries whatever its `seed`). `env.seed=<n>` still sets it apart.
+  seed: ${seed}
 
 # The default experiment: sized for a 60-minute budget on a 2-core CPU machine
 # (train.max_minutes=60). The paper's own setting is experiment=paper. Measured on case 2 (README,

@@ -73,6 +73,18 @@ def test_defaults(hydra_conf):
     assert OmegaConf.get_type(cfg) is TrainConfig
 
 
+def test_the_run_seed_seeds_the_environment(hydra_conf):
+    """`seed=<n>` draws the training env's geometries from seed n (it used to leave env.seed at 0,
+    so runs of different seeds trained on one geometry stream); env.seed still overrides it."""
+    from velcro_rl.train import Trainer
+
+    assert _compose("seed=3").env.seed == 3
+    assert _compose("seed=3", "env.seed=5").env.seed == 5
+    trainer = Trainer(_compose("seed=2", "logger=none"), run_dir=None)
+    trainer._dataclasses()
+    assert trainer.env_cfg.seed == 2
+
+
 @pytest.mark.parametrize("logger", LOGGERS)
 def test_loggers(hydra_conf, logger):
     assert _compose(f"logger={logger}").logger.backend == logger
