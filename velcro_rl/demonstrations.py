@@ -167,9 +167,9 @@ def collect_demonstrations(
 ) -> DemonstrationSet:
     """Record ``episodes`` demonstrations in ``env`` (a single, privileged TorchRL env; it is reset).
 
-    With ``successful_only`` an episode in which the demonstrator lost the hold is discarded and
-    another one recorded, up to ``max_attempts`` (default ``2 * episodes``) in all; fewer kept than
-    asked raises ``RuntimeError`` (the demonstrator does not work on this env).
+    With ``successful_only`` an episode the demonstrator did not peel (a lost hold or the time limit)
+    is discarded and another one recorded, up to ``max_attempts`` (default ``2 * episodes``) in all;
+    fewer kept than asked raises ``RuntimeError`` (the demonstrator does not work on this env).
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

@@ -366,13 +366,13 @@ class Trainer:
 
         d = self.demo_cfg
         kwargs = {**self.env_cfg.task_kwargs, "privileged": True}
-        demo_cfg = dataclasses.replace(env_cfg, seed=self.env_cfg.seed + DEMO_SEED_OFFSET, task_kwargs=kwargs,
-                                       num_workers=1)
+        demo_env_cfg = dataclasses.replace(env_cfg, seed=self.env_cfg.seed + DEMO_SEED_OFFSET, task_kwargs=kwargs,
+                                           num_workers=1)
         t0 = time.monotonic()
-        env = make_env(demo_cfg, policy_primers=primers, norm_state=self.norm_state,
+        env = make_env(demo_env_cfg, policy_primers=primers, norm_state=self.norm_state,
                        dm_env_factory=train_factory(self.loader, self.env_cfg.name, kwargs))
         try:
-            demos = collect_demonstrations(env, d.episodes, d.demonstrator, seed=demo_cfg.seed,
+            demos = collect_demonstrations(env, d.episodes, d.demonstrator, seed=demo_env_cfg.seed,
                                            successful_only=d.successful_only,
                                            max_attempts=int(d.max_attempts_factor * d.episodes),
                                            progress=bool(self.cfg.train.progress))
