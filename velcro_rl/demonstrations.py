@@ -30,7 +30,11 @@ from velcro_rl.envs import spec as S
 from velcro_rl.objectives.sequence_dqn import EXPERT
 from velcro_rl.replay import VALID
 
-DEMONSTRATORS = ("geom_greedy",)
+DEMONSTRATORS = ("geom_greedy", "geom_greedy_one_step")
+"""``geom_greedy``: GeomGreedy judging each move by where the env's macro-action repeat ends it
+(``GeomGreedy(repeat=tau)``); ``geom_greedy_one_step``: judging it by one primitive, as before
+2026-12-21 (in the tau-8 macro env it peeled 60 % of 20 case-2 draws against 95 %,
+``benchmarks/demonstrator_macro.py``)."""
 DEMO_SEED_OFFSET = 3_000_017
 """The demonstration env is seeded ``seed + DEMO_SEED_OFFSET``: its geometries are not the training env's."""
 
@@ -53,8 +57,8 @@ class DemoConfig:
         pretrain_updates: updates on demonstrations alone before the first collection (DQfD's
             pre-training phase); they count in ``updates``.
         max_attempts_factor: recording gives up after ``factor * episodes`` attempts.
-        successful_only: keep only the episodes the demonstrator peeled (in the agent's macro-action
-            env GeomGreedy peels about half of case 2: its moves are repeated while the pull is weak).
+        successful_only: keep only the episodes the demonstrator peeled (in the agent's tau-8
+            macro-action env, ``geom_greedy`` peeled 19 of 20 case-2 draws).
     """
 
     episodes: int = 0
@@ -147,11 +151,14 @@ class DemonstrationSet:
         return self.episodes[idx, :width]
 
 
-def make_demonstrator(name: str):
-    """The scripted demonstrator ``name`` (one of :data:`DEMONSTRATORS`)."""
-    if name == "geom_greedy":
-        from velcro_rl.baselines.scripted import GeomGreedy
+def make_demonstrator(name: str, tau: int = 1):
+    """The scripted demonstrator ``name`` (one of :data:`DEMONSTRATORS`) for an env whose decisions
+    repeat a primitive up to ``tau`` times."""
+    from velcro_rl.baselines.scripted import GeomGreedy
 
+    if name == "geom_greedy":
+        return GeomGreedy(repeat=int(tau))
+    if name == "geom_greedy_one_step":
         return GeomGreedy()
     raise ValueError(f"unknown demonstrator {name!r}; choose from {DEMONSTRATORS}")
 
@@ -164,18 +171,20 @@ def collect_demonstrations(
     successful_only: bool = True,
     max_attempts: int | None = None,
     progress: bool = False,
+    tau: int = 1,
 ) -> DemonstrationSet:
     """Record ``episodes`` demonstrations in ``env`` (a single, privileged TorchRL env; it is reset).
 
     With ``successful_only`` an episode the demonstrator did not peel (a lost hold or the time limit)
     is discarded and another one recorded, up to ``max_attempts`` (default ``2 * episodes``) in all;
     fewer kept than asked raises ``RuntimeError`` (the demonstrator does not work on this env).
+    ``tau`` is the env's macro-action repeat limit, which the demonstrator plans for.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     attempts = int(max_attempts) if max_attempts is not None else 2 * int(episodes)
     env.set_seed(int(seed))
-    policy = PrivilegedScriptPolicy(env, make_demonstrator(demonstrator))
+    policy = PrivilegedScriptPolicy(env, make_demonstrator(demonstrator, tau))
     kept, success = [], []
     bar = None
     if progress:

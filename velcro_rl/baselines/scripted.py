@@ -48,10 +48,18 @@ class GeomGreedy:
       tolerance: how far (degrees) the flap may fall below ``peel_angle`` before it is swung back;
         while heading for the target, moves that would take it there are avoided.
       step: length of one primitive (m); the task's ``delta``.
+      repeat: the most primitives one decision may repeat (the macro-action env's ``tau``; 1 = one
+        primitive per decision). The env repeats a primitive while the pull is weak, which on a
+        taut strip means while the gripper stays inside the sphere of the flap's length around
+        ``B`` (a slack flap). With ``repeat > 1`` each primitive is judged by where its repeats
+        end (the first point on that sphere, or ``repeat`` primitives out) instead of by one step:
+        judged by one step, a move toward the target on a slack flap ran on for up to ``repeat``
+        primitives, past it, and the next decisions swung back and forth until the time limit
+        (measured in the macro env, tau 8: 20 peels of 35 case-2 draws).
     """
 
     def __init__(self, peel_angle: float = 70.0, lead: float = 0.015, tolerance: float = 10.0,
-                 step: float = 0.015):
+                 step: float = 0.015, repeat: int = 1):
         if not 0.0 < peel_angle < 180.0:
             raise ValueError(f"GeomGreedy.peel_angle must lie in (0, 180) degrees, got {peel_angle!r}")
         if not lead > 0.0:
@@ -60,6 +68,9 @@ class GeomGreedy:
         self.lead = float(lead)
         self.tolerance = float(tolerance)
         self.step = float(step)
+        if int(repeat) < 1:
+            raise ValueError(f"GeomGreedy.repeat must be >= 1, got {repeat!r}")
+        self.repeat = int(repeat)
         self._flap_length = None
         self._last_point = None
 
@@ -90,8 +101,9 @@ class GeomGreedy:
             self._flap_length, self._last_point = float(np.linalg.norm(gripper - point)), point
         self._flap_length += float(np.linalg.norm(point - self._last_point))
         self._last_point = point
-        # The flap's angle after each primitive, seen from B as it is now.
-        after = _flap_angles(gripper[None, :] + self.step * _DIRECTIONS - point[None, :], normal, tangent)
+        # Where each primitive's decision ends, and the flap's angle there, seen from B as it is now.
+        ends = self.decision_ends(gripper, point)
+        after = _flap_angles(ends - point[None, :], normal, tangent)
         low = self.peel_angle - self.tolerance
         if _flap_angles(gripper - point, normal, tangent) < low:
             # Swing back: of the moves toward the attached part that are not a lift, the one that
@@ -100,7 +112,11 @@ class GeomGreedy:
             if not swing.any():
                 return best_aligned_action(tangent)
             return int(np.argmax(np.where(swing, after, -np.inf)))
-        alignment = _DIRECTIONS @ (self.target(observation) - gripper)
+        # Single primitives: the one best aligned with the target (the nearest end point, all moves
+        # being one step long); repeated ones: the end point nearest to the target.
+        target = self.target(observation)
+        alignment = (_DIRECTIONS @ (target - gripper) if self.repeat == 1
+                     else -np.linalg.norm(ends - target[None, :], axis=1))
         # Heading for the target, a primitive that would itself drop the flap into the lower half of
         # the band is not taken: on a short flap one primitive swings the angle by tens of degrees,
         # and heading for the target then alternated with swinging back (measured: 200 actions
@@ -109,6 +125,19 @@ class GeomGreedy:
         if keep.any():
             alignment = np.where(keep, alignment, -np.inf)
         return int(np.argmax(alignment))
+
+    def decision_ends(self, gripper: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """``[6, 3]``: where the gripper ends each primitive's decision. One step out, or with
+        ``repeat > 1`` the first of up to ``repeat`` steps that leaves the sphere of the flap's
+        length around ``point`` (where the pull turns strong and the env stops repeating)."""
+        steps = np.arange(1, self.repeat + 1, dtype=float)
+        path = gripper[None, None, :] + self.step * steps[None, :, None] * _DIRECTIONS[:, None, :]
+        if self.repeat == 1:
+            return path[:, 0]
+        length = max(float(np.linalg.norm(gripper - point)), self._flap_length or 0.0)
+        taut = np.linalg.norm(path - point[None, None, :], axis=-1) >= length
+        taut[:, -1] = True
+        return path[np.arange(len(_DIRECTIONS)), np.argmax(taut, axis=1)]
 
     @staticmethod
     def _boundary(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
