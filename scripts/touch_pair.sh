@@ -10,12 +10,17 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 name="$1"; seed="$2"; minutes="${3:-40}"; shift 3 || shift $#
 PY=.venv/bin/python
+mkdir -p outputs results/touch/training_logs
+pids=()
 for obs in full no_force; do
   "$PY" benchmarks/soak.py --minutes "$minutes" --frames 10000000 --run-dir "outputs/$name/$obs" \
     --out "results/touch/${name}_soak_${obs}.json" -- env=case2 obs="$obs" seed="$seed" \
     train.total_frames=10000000 "$@" > "outputs/${name}_${obs}_soak.log" 2>&1 &
+  pids+=($!)
 done
-wait
+for pid in "${pids[@]}"; do
+  wait "$pid" || { echo "a training run failed: see outputs/${name}_*_soak.log" >&2; exit 1; }
+done
 for obs in full no_force; do
   bash scripts/run.sh evaluate checkpoint="outputs/$name/$obs" case=2 episodes=100 workers=1 progress=false \
     output="results/touch/${name}_multistep_${obs}_case2.json" hydra.run.dir="outputs/${name}_eval_${obs}" &

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -163,3 +164,47 @@ def test_training_with_demonstrations_on_the_real_simulator(tmp_path):
     recorded = [e for e in events if e["event"] == "demonstrations"]
     assert len(recorded) == 2 and recorded[1]["decisions"] == recorded[0]["decisions"]
     assert [e["updates"] for e in events if e["event"] == "pretrain"] == [3]  # not repeated on resume
+
+
+def test_repeat_aware_geom_greedy_ends_each_move_where_the_repeat_stops():
+    """``GeomGreedy(repeat=k).decision_ends``: a move that stays inside the sphere of the flap's
+    length around the boundary (a slack flap: the pull stays weak) runs on for up to ``k``
+    primitives; the first step that leaves it ends the decision. ``repeat=1`` is one step."""
+    from velcro_rl.baselines.scripted import GeomGreedy
+
+    gripper, boundary = np.array([-0.05, 0.0, 0.05]), np.zeros(3)
+    policy = GeomGreedy(repeat=8, step=0.015)
+    policy._flap_length = 0.1  # slack: the gripper is 0.071 m from B
+    ends = policy.decision_ends(gripper, boundary)
+    up = S.ACTION_DIRECTIONS.index((0, 0, 1))
+    # +z: |(-0.05, 0, 0.05 + 0.015 k)| first reaches 0.1 at k = 3 (0.0976 at k = 2, 0.1077 at k = 3)
+    np.testing.assert_allclose(ends[up], gripper + [0, 0, 0.045])
+    # -z stays inside the sphere, then below it, for all 8 steps
+    down = S.ACTION_DIRECTIONS.index((0, 0, -1))
+    np.testing.assert_allclose(ends[down], gripper + [0, 0, -0.12])
+    one = GeomGreedy(repeat=1, step=0.015).decision_ends(gripper, boundary)
+    np.testing.assert_allclose(one, gripper + 0.015 * np.asarray(S.ACTION_DIRECTIONS, float))
+    with pytest.raises(ValueError, match="repeat"):
+        GeomGreedy(repeat=0)
+    with pytest.raises(ValueError, match="demonstrator"):
+        DemoConfig(demonstrator="geomgreedy")
+
+
+def test_repeat_aware_geom_greedy_peels_where_one_step_moves_time_out():
+    """Real simulator, the agent's tau-8 macro-action env, case-2 test geometry 5: judged by one
+    primitive, GeomGreedy's repeated moves ran past its target and it swung back and forth until
+    the time limit (measured 2026-12-21); judged by where the repeat ends, it peels the strip."""
+    from velcro_rl.baselines.scripted import GeomGreedy
+    from velcro_rl.demonstrations import make_demonstrator
+    from velcro_rl.envs import load, test_set
+
+    geometry = test_set(2)[5]
+    env = make_env(EnvConfig(name="case2", tau=8, normalize=False, task_kwargs={"privileged": True}),
+                   dm_env_factory=lambda seed: load(geometry, privileged=True))
+    try:
+        script = make_demonstrator("geom_greedy", tau=8)
+        assert isinstance(script, GeomGreedy) and script.repeat == 8
+        td = env.rollout(10_000, PrivilegedScriptPolicy(env, script), break_when_any_done=True)
+    finally:
+        env.close()
+    assert bool(td.get(("next", "status"))[-1, S.STATUS_SUCCESS] > 0.5)
