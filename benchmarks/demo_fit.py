@@ -10,6 +10,10 @@ agreement, and trains the default Q-network (small tactile encoder) on the rest:
   100 updates) plus the margin, RMSProp, 2 episodes per update, for each ``--grid`` pair
   ``lr:margin_weight``.
 
+``--pool-tactile`` (a probe of the next lever, not a library option): the tactile encoder's MLP also
+gets the mean of each tactile channel over the decision's valid samples, beside the LSTM summary,
+so a linear layer can form the tab's net load directly.
+
 Prints the greedy agreement with the demonstrator on the training and held-out episodes every 250
 updates, then one JSON line.
 
@@ -34,6 +38,8 @@ def main() -> None:
     ap.add_argument("--held", type=int, default=4)
     ap.add_argument("--updates", type=int, default=1500)
     ap.add_argument("--lr", type=float, default=1e-3, help="margin objective's Adam learning rate")
+    ap.add_argument("--pool-tactile", action="store_true",
+                    help="feed the per-channel mean of the tactile samples beside the LSTM summary")
     ap.add_argument("--grid", nargs="*", default=["1e-4:1", "1e-3:1", "1e-4:10"],
                     help="dqfd objective: lr:margin_weight pairs")
     args = ap.parse_args()
@@ -48,10 +54,27 @@ def main() -> None:
     from velcro_rl.objectives import make_loss
     from velcro_rl.objectives.config import DQNConfig
 
+    from velcro_rl.modules.tactile import TactileSequenceNet
+
+    if args.pool_tactile:
+        def pooled_forward(self, tactile, mask):
+            m = mask.unsqueeze(-1).to(tactile.dtype)
+            pooled = (tactile * m).sum(-2) / m.sum(-2).clamp(min=1.0)
+            return self.mlp(torch.cat([self.summary(tactile, mask), pooled], -1))
+
+        TactileSequenceNet.forward = pooled_forward  # this process only
+
     def qnet():
         torch.manual_seed(0)
-        return build_q_network(QNetConfig(use_tactile=args.obs != "no_force", tactile_lstm_hidden=64,
-                                          tactile_hidden=128))
+        q = build_q_network(QNetConfig(use_tactile=args.obs != "no_force", tactile_lstm_hidden=64,
+                                       tactile_hidden=128))
+        if args.pool_tactile:
+            for module in q.modules():
+                if isinstance(module, TactileSequenceNet):
+                    first = module.mlp[0]
+                    channels = module.lstm.input_size
+                    module.mlp[0] = torch.nn.Linear(first.in_features + channels, first.out_features)
+        return q
 
     env = make_env(EnvConfig(name="case2", seed=DEMO_SEED_OFFSET, tau=8, obs=args.obs,
                              task_kwargs={"privileged": True}), policy_primers=[qnet().make_primer()])
@@ -103,7 +126,8 @@ def main() -> None:
             if args.objective == "dqfd":
                 target.step()
         rows.append({"lr": lr, "margin_weight": weight, "curve": curve})
-    print(json.dumps({"benchmark": "demo_fit", "objective": args.objective, "obs": args.obs, "demos": len(demos),
+    print(json.dumps({"benchmark": "demo_fit", "objective": args.objective, "obs": args.obs,
+                      "pool_tactile": bool(args.pool_tactile), "demos": len(demos),
                       "held_out": args.held, "decisions": demos.decisions, "action_shares": shares, "rows": rows,
                       "machine": machine_info()}))
 
