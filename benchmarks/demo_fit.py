@@ -79,7 +79,7 @@ def main() -> None:
     env = make_env(EnvConfig(name="case2", seed=DEMO_SEED_OFFSET, tau=8, obs=args.obs,
                              task_kwargs={"privileged": True}), policy_primers=[qnet().make_primer()])
     t0 = time.monotonic()
-    demos = collect_demonstrations(env, args.demos, tau=8)
+    demos = collect_demonstrations(env, args.demos)
     env.close()
     n_train = args.demos - args.held
     train, held = demos.episodes[:n_train], demos.episodes[n_train:]

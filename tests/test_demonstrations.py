@@ -208,3 +208,16 @@ def test_repeat_aware_geom_greedy_peels_where_one_step_moves_time_out():
     finally:
         env.close()
     assert bool(td.get(("next", "status"))[-1, S.STATUS_SUCCESS] > 0.5)
+
+
+def test_recording_plans_for_the_envs_own_repeat_limit(fake_velcro_factory, monkeypatch):
+    """``collect_demonstrations`` reads tau from the env's macro-action transform, so a caller
+    cannot record with a demonstrator planning for another repeat limit."""
+    import velcro_rl.demonstrations as demonstrations
+
+    seen = []
+    original = demonstrations.make_demonstrator
+    monkeypatch.setattr(demonstrations, "make_demonstrator", lambda name, tau=1: seen.append(tau) or original(name, tau))
+    env, _ = _fake_env(fake_velcro_factory)  # tau 2
+    collect_demonstrations(env, 1, successful_only=False)
+    assert seen == [2]

@@ -171,20 +171,20 @@ def collect_demonstrations(
     successful_only: bool = True,
     max_attempts: int | None = None,
     progress: bool = False,
-    tau: int = 1,
 ) -> DemonstrationSet:
     """Record ``episodes`` demonstrations in ``env`` (a single, privileged TorchRL env; it is reset).
 
     With ``successful_only`` an episode the demonstrator did not peel (a lost hold or the time limit)
     is discarded and another one recorded, up to ``max_attempts`` (default ``2 * episodes``) in all;
     fewer kept than asked raises ``RuntimeError`` (the demonstrator does not work on this env).
-    ``tau`` is the env's macro-action repeat limit, which the demonstrator plans for.
+    The demonstrator plans for the env's macro-action repeat limit (its ``MacroActionTransform``'s
+    ``tau``; 1 without one).
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     attempts = int(max_attempts) if max_attempts is not None else 2 * int(episodes)
     env.set_seed(int(seed))
-    policy = PrivilegedScriptPolicy(env, make_demonstrator(demonstrator, tau))
+    policy = PrivilegedScriptPolicy(env, make_demonstrator(demonstrator, _macro_tau(env)))
     kept, success = [], []
     bar = None
     if progress:
@@ -208,6 +208,17 @@ def collect_demonstrations(
         raise RuntimeError(f"{demonstrator} peeled only {len(kept)} of {tried} demonstration episodes "
                            f"(wanted {episodes}); does it work on this env?")
     return _pad(kept, torch.tensor(success), tried)
+
+
+def _macro_tau(env) -> int:
+    """The repeat limit of ``env``'s macro-action transform (1 if it has none)."""
+    from velcro_rl.envs.transforms import MacroActionTransform
+
+    transform = getattr(env, "transform", None)
+    for t in (transform if hasattr(transform, "__iter__") else [transform]):
+        if isinstance(t, MacroActionTransform):
+            return int(t.tau)
+    return 1
 
 
 def _pad(rollouts: list[TensorDictBase], success: torch.Tensor, attempts: int) -> DemonstrationSet:

@@ -375,7 +375,7 @@ class Trainer:
             demos = collect_demonstrations(env, d.episodes, d.demonstrator, seed=demo_env_cfg.seed,
                                            successful_only=d.successful_only,
                                            max_attempts=int(d.max_attempts_factor * d.episodes),
-                                           progress=bool(self.cfg.train.progress), tau=demo_env_cfg.tau)
+                                           progress=bool(self.cfg.train.progress))
         finally:
             env.close()
         summary = demonstration_summary(demos)

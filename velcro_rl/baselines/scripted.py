@@ -55,7 +55,8 @@ class GeomGreedy:
         end (the first point on that sphere, or ``repeat`` primitives out) instead of by one step:
         judged by one step, a move toward the target on a slack flap ran on for up to ``repeat``
         primitives, past it, and the next decisions swung back and forth until the time limit
-        (measured in the macro env, tau 8: 20 peels of 35 case-2 draws).
+        (measured in the tau-8 macro env on 20 case-2 draws, ``benchmarks/demonstrator_macro.py``:
+        12 peels judged by one step, 19 judged by where the repeats end).
     """
 
     def __init__(self, peel_angle: float = 70.0, lead: float = 0.015, tolerance: float = 10.0,
