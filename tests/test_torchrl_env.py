@@ -460,3 +460,70 @@ def test_real_macro_steps_repeat_in_the_void_and_stop_on_resistance(action, slac
         assert k == 1, (k, peak)
         assert peak >= DEFAULT_FORCE_THRESHOLD
     env.close()
+
+
+# --------------------------------------------------------------------------------- tactile basis
+
+
+def test_net_grip_basis_is_the_sum_and_half_difference_of_the_fingers():
+    """``TactileNetGrip``: channels 0:6 the net wrench, 6:12 the grip; invertible; padding stays zero."""
+    from velcro_rl.envs.transforms import TactileNetGrip
+
+    torch.manual_seed(0)
+    fingers = torch.randn(5, S.TACTILE_CHANNELS)
+    fingers[3:] = 0.0  # padding rows
+    out = TactileNetGrip.to_net_grip(fingers)
+    assert torch.allclose(out[:, 0:3], fingers[:, 0:3] + fingers[:, 6:9])
+    assert torch.allclose(out[:, 3:6], fingers[:, 3:6] + fingers[:, 9:12])
+    assert torch.allclose(out[:, 6:9], (fingers[:, 0:3] - fingers[:, 6:9]) / 2)
+    back = torch.cat([out[:, 0:6] / 2 + out[:, 6:12], out[:, 0:6] / 2 - out[:, 6:12]], -1)
+    assert torch.allclose(back, fingers, atol=1e-6)
+    assert torch.equal(out[3:], torch.zeros_like(out[3:]))
+    with pytest.raises(ValueError, match="tactile_basis"):
+        cfg_for(tactile_basis="wrist")
+
+
+def test_net_grip_env_matches_the_fingers_env_and_normalises_its_own_channels(fake_velcro_factory):
+    """The same episode through both bases: the net_grip tactile is the fingers' one re-expressed, the
+    specs conform, and the frozen statistics are those of the new channels (estimated after the basis)."""
+    from velcro_rl.envs.transforms import TactileNetGrip
+
+    raw = {}
+    for basis in ("fingers", "net_grip"):
+        check_env_specs(make_env(cfg_for(tactile_basis=basis), dm_env_factory=fake_velcro_factory()), seed=None)
+        env = make_env(cfg_for(tactile_basis=basis, normalize=False), dm_env_factory=fake_velcro_factory())
+        td, seen = env.reset(), []
+        for a in (4, 0, 2, 4, 1, 3):
+            td = env.step(td.set("action", onehot(a)))
+            seen.append(td["next", S.TACTILE])
+            td = step_mdp(td)
+        raw[basis] = torch.stack(seen)
+        env.close()
+    a, b = raw["fingers"], raw["net_grip"]
+    assert torch.allclose(b, TactileNetGrip.to_net_grip(a), atol=1e-5)
+    assert not torch.allclose(a, b)
+    env = make_env(cfg_for(tactile_basis="net_grip"), dm_env_factory=fake_velcro_factory())
+    loc = normalizer_state(env)[S.TACTILE]["loc"]
+    env.close()
+    reference = make_env(cfg_for(), dm_env_factory=fake_velcro_factory())
+    loc_fingers = normalizer_state(reference)[S.TACTILE]["loc"]
+    reference.close()
+    assert torch.allclose(loc[0:3], loc_fingers[0:3] + loc_fingers[6:9], atol=1e-4)
+
+
+def test_real_net_grip_channels_hold_the_pull_and_the_squeeze():
+    """Real simulator, one +z lift from the grasp on a flat strip: the net channels read the strip's pull
+    (the pads' summed force), the grip channels the squeeze (the model's grip force)."""
+    cfg = EnvConfig(name="flat", seed=0, tau=1, normalize=False, tactile_basis="net_grip")
+    env = make_env(cfg, dm_env_factory=_flat_strip_env)
+    td = env.reset()
+    td.set("action", onehot(4))  # +z
+    nxt = env.step(td)["next"]
+    sample = nxt[S.TACTILE][nxt["tactile_mask"]][-1]
+    net, grip = sample[0:3].norm(), sample[6:9].norm()
+    physics = env.base_env._env.physics
+    pads = torch.as_tensor(physics.fingertip_wrenches(), dtype=torch.float32)
+    env.close()
+    assert torch.allclose(sample[0:3], pads[0, :3] + pads[1, :3], rtol=1e-4, atol=1e-3)  # the last sample is now
+    assert net > 10.0, net  # a lift from the grasp pulls the tab at once (~50 N)
+    assert abs(float(grip) - physics.params.grip_force) < 0.05 * physics.params.grip_force, grip

@@ -5,6 +5,7 @@ Pipeline built by :func:`make_env` (per worker, in this order)::
     DMControlWrapper(control.Environment)        # OneHot(6) action, float64 observations
     -> MacroActionTransform(tau, stop rule)      # first: stacks tactile, sums rewards, never steps past done
     -> DoubleToFloat                             # float32 observations and reward
+    -> TactileNetGrip (tactile_basis="net_grip") # net wrench + grip squeeze instead of the two fingers
     -> ExcludeTransform (obs ablation)           # no_force: drop tactile + tactile_mask; no_position: position
     -> MaskedObservationNorm (normalize=True)    # frozen statistics, padded tactile stays exactly 0
     -> InitTracker, StepCounter, RewardSum       # is_init, step_count (decisions), episode_reward
@@ -49,7 +50,9 @@ from velcro_rl.envs.transforms import (
     MACRO_STEPS,
     TACTILE_MASK,
     MacroActionTransform,
+    TACTILE_BASES,
     MaskedObservationNorm,
+    TactileNetGrip,
     estimate_norm_stats,
 )
 
@@ -98,6 +101,9 @@ class EnvConfig:
         delta: primitive length (m); ``None`` reads ``task.params.delta`` (or ``task.delta``) of the
             dm_control env, else :data:`DEFAULT_DELTA`.
         obs: ``"full"``, ``"no_force"`` (no tactile) or ``"no_position"``.
+        tactile_basis: ``"fingers"`` (each fingertip's force and torque, as the sensors read them) or
+            ``"net_grip"`` (their sum, the net wrench on the tab, and half their difference, the grip;
+            :class:`~velcro_rl.envs.transforms.TactileNetGrip`). What the policy sees only.
         normalize: normalise ``tactile``/``position`` with frozen statistics.
         norm_steps: decisions of the random-policy rollout that estimates the statistics.
         num_workers: > 1 gives a ``ParallelEnv`` (each worker holds the full transformed env).
@@ -113,6 +119,7 @@ class EnvConfig:
     displacement_fraction: float = 0.7
     delta: float | None = None
     obs: str = "full"
+    tactile_basis: str = "fingers"
     normalize: bool = True
     norm_steps: int = 100
     num_workers: int = 1
@@ -121,6 +128,8 @@ class EnvConfig:
     def __post_init__(self):
         if self.obs not in OBS_MODES:
             raise ValueError(f"obs must be one of {OBS_MODES}, got {self.obs!r}")
+        if self.tactile_basis not in TACTILE_BASES:
+            raise ValueError(f"tactile_basis must be one of {TACTILE_BASES}, got {self.tactile_basis!r}")
         if self.stop_rule not in ("force", "displacement"):
             raise ValueError(f"stop_rule must be 'force' or 'displacement', got {self.stop_rule!r}")
         if int(self.tau) < 1 or int(self.num_workers) < 1:
@@ -191,7 +200,10 @@ def _build_single(
     bookkeeping: bool = True,
 ) -> TransformedEnv:
     dm_env = dm_env_factory(seed) if dm_env_factory is not None else make_dm_env(cfg, seed)
-    transforms: list[Transform] = [_macro_transform(cfg, dm_env), DoubleToFloat(), *_ablation(cfg)]
+    transforms: list[Transform] = [_macro_transform(cfg, dm_env), DoubleToFloat()]
+    if cfg.tactile_basis == "net_grip" and cfg.obs != "no_force":
+        transforms.append(TactileNetGrip())
+    transforms += _ablation(cfg)
     if normalize:
         if norm_state is None:
             raise ValueError("normalize=True needs norm_state here")

@@ -2,6 +2,7 @@
 
 * :class:`MacroActionTransform` -- the paper's multi-step action: one decision repeats a primitive up to
   ``tau`` times while the feedback is weak, and returns the stacked tactile samples of all repeats.
+* :class:`TactileNetGrip` -- the tactile channels as the net wrench on the tab and the grip squeeze.
 * :class:`MaskedObservationNorm` -- frozen per-channel affine normalisation that keeps padded (masked)
   tactile entries exactly zero.
 * :func:`estimate_norm_stats` -- masked mean/std from a rollout, the input of :class:`MaskedObservationNorm`.
@@ -290,6 +291,55 @@ class WorkerIndex(Transform):
         observation_spec[self.key] = Bounded(low=self.index, high=self.index, shape=(1,), dtype=torch.int64,
                                              device=observation_spec.device)
         return observation_spec
+
+
+TACTILE_BASES = ("fingers", "net_grip")
+"""How the 12 tactile channels are expressed (:class:`TactileNetGrip`)."""
+
+
+class TactileNetGrip(Transform):
+    """Re-expresses each tactile sample's two fingertip wrenches as their net and their grip part.
+
+    A sample ``[F1, T1, F2, T2]`` (finger 1 force and torque, then finger 2's) becomes
+    ``[F1 + F2, T1 + T2, (F1 - F2) / 2, (T1 - T2) / 2]``: the net wrench the tab puts on the gripper
+    (what a wrist sensor reads, as on the paper's robot) and the equal and opposite squeeze. It is an
+    invertible linear change of basis, so it adds and removes nothing; it changes what a per-channel
+    normaliser and a network's first layer see. Each pad feels the full grip (65 N by default) at all
+    times, in the world frame along the closing axis, which turns with the strip's heading; so on
+    the fingers' basis the pull of the strip (0 to ~150 N) is a small difference between two large
+    channels, and after the per-channel normalisation it is no channel at all. On this basis it is
+    channels 0:3, normalised by its own spread. Zero padding stays zero.
+
+    Place it after the macro-action transform (whose stop rule reads the fingers' forces) and before the
+    normaliser (whose statistics should be those of the new channels).
+    """
+
+    def __init__(self, key: str = S.TACTILE):
+        super().__init__(in_keys=[key], out_keys=[key])
+
+    @staticmethod
+    def to_net_grip(tactile: torch.Tensor) -> torch.Tensor:
+        """``[..., 12]`` fingers' channels -> ``[..., 12]`` net and grip channels (see the class)."""
+        first, second = tactile[..., 0:6], tactile[..., 6:12]
+        return torch.cat([first + second, (first - second) / 2], dim=-1)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.in_keys[0]
+        value = next_tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"{type(self).__name__}: {key!r} not found")
+        if value.shape[-1] != S.TACTILE_CHANNELS:
+            raise ValueError(f"{type(self).__name__}: {key!r} has {value.shape[-1]} channels, expected "
+                             f"{S.TACTILE_CHANNELS}")
+        next_tensordict.set(key, self.to_net_grip(value))
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Apply the change of basis outside an env (same rule as in the env)."""
+        return self._call(tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
 
 
 class MaskedObservationNorm(Transform):
