@@ -125,7 +125,7 @@ def test_the_shipped_estimator_loads_and_says_how_it_was_made():
 
     model, meta = load_estimator(DEFAULT_ESTIMATOR)
     assert meta["kind"] == "tactile" and meta["episodes"] == 1000 and "train_estimator" in meta["command"]
-    assert meta["held_out_errors"]["position_cm_median"] < 5.0  # the README's figure (3.2 cm)
+    assert meta["held_out_errors"]["position_cm_median"] < 5.0  # the README's figure (2.8 cm)
     policy = TactileGreedy()  # the default file
     ts = load("case1", seed=0, max_actions=3).reset()
     assert 0 <= policy(ts) < spec.NUM_ACTIONS
