@@ -48,9 +48,9 @@ from velcro_rl.envs import spec as S
 from velcro_rl.envs.transforms import (
     DEFAULT_FORCE_THRESHOLD,
     MACRO_STEPS,
+    TACTILE_BASES,
     TACTILE_MASK,
     MacroActionTransform,
-    TACTILE_BASES,
     MaskedObservationNorm,
     TactileNetGrip,
     estimate_norm_stats,

@@ -307,7 +307,7 @@ class TactileNetGrip(Transform):
     normaliser and a network's first layer see. Each pad feels the full grip (65 N by default) at all
     times, in the world frame along the closing axis, which turns with the strip's heading; so on
     the fingers' basis the pull of the strip (0 to ~150 N) is a small difference between two large
-    channels, and after the per-channel normalisation it is no channel at all. On this basis it is
+    channels, with no channel of its own for the per-channel normaliser to scale. On this basis it is
     channels 0:3, normalised by its own spread. Zero padding stays zero.
 
     Place it after the macro-action transform (whose stop rule reads the fingers' forces) and before the
