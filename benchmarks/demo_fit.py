@@ -19,6 +19,7 @@ updates, then one JSON line.
 
     python benchmarks/demo_fit.py --objective margin --obs full
     python benchmarks/demo_fit.py --objective dqfd --grid 1e-4:1 1e-3:1 1e-4:10
+    python benchmarks/demo_fit.py --objective margin --obs full --tactile-basis net_grip
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=1e-3, help="margin objective's Adam learning rate")
     ap.add_argument("--pool-tactile", action="store_true",
                     help="feed the per-channel mean of the tactile samples beside the LSTM summary")
+    ap.add_argument("--tactile-basis", choices=("fingers", "net_grip"), default="fingers",
+                    help="env.tactile_basis of the recording env (what the network reads)")
     ap.add_argument("--grid", nargs="*", default=["1e-4:1", "1e-3:1", "1e-4:10"],
                     help="dqfd objective: lr:margin_weight pairs")
     args = ap.parse_args()
@@ -77,7 +80,8 @@ def main() -> None:
         return q
 
     env = make_env(EnvConfig(name="case2", seed=DEMO_SEED_OFFSET, tau=8, obs=args.obs,
-                             task_kwargs={"privileged": True}), policy_primers=[qnet().make_primer()])
+                             tactile_basis=args.tactile_basis, task_kwargs={"privileged": True}),
+                   policy_primers=[qnet().make_primer()])
     t0 = time.monotonic()
     demos = collect_demonstrations(env, args.demos)
     env.close()
@@ -127,7 +131,7 @@ def main() -> None:
                 target.step()
         rows.append({"lr": lr, "margin_weight": weight, "curve": curve})
     print(json.dumps({"benchmark": "demo_fit", "objective": args.objective, "obs": args.obs,
-                      "pool_tactile": bool(args.pool_tactile), "demos": len(demos),
+                      "pool_tactile": bool(args.pool_tactile), "tactile_basis": args.tactile_basis, "demos": len(demos),
                       "held_out": args.held, "decisions": demos.decisions, "action_shares": shares, "rows": rows,
                       "machine": machine_info()}))
 
