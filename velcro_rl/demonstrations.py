@@ -212,13 +212,11 @@ def collect_demonstrations(
 
 def _macro_tau(env) -> int:
     """The repeat limit of ``env``'s macro-action transform (1 if it has none)."""
+    from velcro_rl.envs.torchrl_env import find_transform
     from velcro_rl.envs.transforms import MacroActionTransform
 
-    transform = getattr(env, "transform", None)
-    for t in (transform if hasattr(transform, "__iter__") else [transform]):
-        if isinstance(t, MacroActionTransform):
-            return int(t.tau)
-    return 1
+    macro = find_transform(env, MacroActionTransform)
+    return 1 if macro is None else int(macro.tau)
 
 
 def _pad(rollouts: list[TensorDictBase], success: torch.Tensor, attempts: int) -> DemonstrationSet:

@@ -68,6 +68,7 @@ __all__ = [
     "make_eval_env",
     "make_dm_env",
     "estimate_normalizer_state",
+    "find_transform",
     "normalizer_state",
     "policy_observation_keys",
 ]
@@ -310,16 +311,26 @@ def _remember_norm_state(env: EnvBase, norm_state: dict | None) -> None:
     env.__dict__["_velcro_norm_state"] = state
 
 
+def find_transform(env: EnvBase, kind: type[Transform]) -> Transform | None:
+    """The first transform of type ``kind`` in the pipeline of ``env`` (``None`` if it has none)."""
+    if not isinstance(env, TransformedEnv):
+        return None
+    transform = env.transform
+    for t in transform if isinstance(transform, Compose) else [transform]:
+        if isinstance(t, kind):
+            return t
+    return None
+
+
 def normalizer_state(env: EnvBase) -> dict[str, dict[str, torch.Tensor]] | None:
     """The frozen observation statistics of an env built here (``None`` when ``normalize=False``).
 
     Save it in checkpoints and pass it back as ``make_env(..., norm_state=...)`` /
     ``make_eval_env(..., norm_state=...)``.
     """
-    if isinstance(env, TransformedEnv):
-        for t in env.transform:
-            if isinstance(t, MaskedObservationNorm):
-                return t.state()
+    norm = find_transform(env, MaskedObservationNorm)
+    if norm is not None:
+        return norm.state()
     if "_velcro_norm_state" in env.__dict__:
         state = env.__dict__["_velcro_norm_state"]
         return None if state is None else {k: {n: t.clone() for n, t in v.items()} for k, v in state.items()}
