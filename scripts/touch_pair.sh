@@ -4,18 +4,22 @@
 # core each), for the same wall-clock budget; then evaluates both greedily on the first 100 case-2
 # test geometries and copies the small logs into results/touch/training_logs/.
 #   bash scripts/touch_pair.sh <name> <seed> [minutes=40] [extra train overrides...]
+# With DECISIONS=<n> in the environment the budget is n decisions per run instead (the same number of
+# learner updates on any machine: updates follow decisions), and <minutes> is only a safety cap:
+#   DECISIONS=150000 bash scripts/touch_pair.sh b150_s0 0 240
 # Results: results/touch/<name>_soak_<obs>.json, results/touch/<name>_multistep_<obs>_case2.json.
 # Run it in the background (it takes minutes + ~2): setsid nohup bash scripts/touch_pair.sh ... &
 set -euo pipefail
 cd "$(dirname "$0")/.."
 name="$1"; seed="$2"; minutes="${3:-40}"; shift 3 || shift $#
 PY=.venv/bin/python
+decisions="${DECISIONS:-10000000}"
 mkdir -p outputs results/touch/training_logs
 pids=()
 for obs in full no_force; do
   "$PY" benchmarks/soak.py --minutes "$minutes" --frames 10000000 --run-dir "outputs/$name/$obs" \
     --out "results/touch/${name}_soak_${obs}.json" -- env=case2 obs="$obs" seed="$seed" \
-    train.total_frames=10000000 "$@" > "outputs/${name}_${obs}_soak.log" 2>&1 &
+    train.total_frames="$decisions" train.max_minutes="$minutes" "$@" > "outputs/${name}_${obs}_soak.log" 2>&1 &
   pids+=($!)
 done
 for pid in "${pids[@]}"; do

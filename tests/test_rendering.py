@@ -115,3 +115,25 @@ def test_training_validation_logs_a_video_to_wandb(tmp_path):
     assert media, f"no video in the W&B run: {sorted(p.name for p in (run_dir / 'wandb').rglob('*'))[:40]}"
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "eval" and e.get("video") == str(videos[-1]) for e in events)
+
+
+@pytest.mark.timeout(150)
+def test_camera_without_gl_backend_names_the_fix():
+    """A headless process without ``MUJOCO_GL=egl`` (here: glfw with no display) gets an error that names
+    the fix, not MuJoCo's bare 'no OpenGL context'."""
+    env = dict(os.environ, MUJOCO_GL="glfw", OMP_NUM_THREADS="1")
+    env.pop("DISPLAY", None)
+    code = """
+        from velcro_rl.envs import load
+        env = load("case1", seed=0)
+        env.reset()
+        try:
+            env.physics.rgbd(32)
+        except RuntimeError as err:
+            print("ERROR:", err)
+        """
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "ERROR: cannot render the 'overview' camera's RGB-D image" in out.stdout, out.stdout[-2000:]
+    assert "set MUJOCO_GL=egl (MUJOCO_GL is 'glfw')" in out.stdout

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from velcro_rl.envs import spec
+from velcro_rl.envs.physics import render_backend_error
 
 PLOT_COLOUR = "#d9711a"
 
@@ -65,10 +66,7 @@ class EpisodeVideo:
         try:
             scene = physics.render(self.height, self.width, camera_id=self.camera)
         except Exception as err:  # noqa: BLE001 - re-raised with the fix
-            raise RuntimeError(
-                f"cannot render the episode video ({type(err).__name__}: {err}). Videos need an offscreen GL "
-                f"backend: set MUJOCO_GL=egl (MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r}) before starting Python"
-            ) from err
+            raise render_backend_error("the episode video", err) from err
         self._scenes.append(np.asarray(scene))
         tactile = np.asarray(task.tactile, dtype=np.float64).reshape(-1, spec.TACTILE_CHANNELS)
         self._forces.append(np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1))

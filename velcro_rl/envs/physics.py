@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import mujoco
 from dm_control.mujoco import engine
@@ -20,6 +22,15 @@ _BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjt
 
 DIVERGED_PINCH_LOAD = 3.0
 RGBD_MAX_DEPTH = 4.0
+
+
+def render_backend_error(what: str, err: Exception) -> RuntimeError:
+    """The error to raise when rendering fails: most often no offscreen GL backend was chosen (a
+    headless machine without ``MUJOCO_GL=egl``), which MuJoCo reports only as a missing context."""
+    return RuntimeError(
+        f"cannot render {what} ({type(err).__name__}: {err}). Rendering needs an offscreen GL backend: set "
+        f"MUJOCO_GL=egl (MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r}) before starting Python "
+        "(scripts/run.sh sets it where an EGL library exists)")
 """Depth (m) at which the camera image's depth channel is clipped (the camera is 2 m from the scene)."""
 """Pinch loads above this many times the pinch's limit at one check are flagged as divergence: the
 load rises with the gripper's motion, so it crosses 1 (the pinch lets go) well before; measured,
@@ -303,7 +314,10 @@ class VelcroPhysics(engine.Physics):
         cameras = self.__dict__.setdefault("_rgbd_cameras", {})
         key = (int(size), camera)
         if key not in cameras:
-            cameras[key] = engine.Camera(self, height=int(size), width=int(size), camera_id=camera)
+            try:
+                cameras[key] = engine.Camera(self, height=int(size), width=int(size), camera_id=camera)
+            except Exception as err:  # noqa: BLE001 - re-raised with the fix
+                raise render_backend_error(f"the {camera!r} camera's RGB-D image", err) from err
             # Software rendering (egl on a CPU) spends most of a frame on the 4096^2 shadow map
             # and the reflections; the image does not need them.
             cameras[key].scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
