@@ -264,3 +264,29 @@ def test_symmetry_cost_times_both_networks():
     for key in ("update_ms_none", "update_ms_c4", "act_ms_none", "act_ms_c4"):
         assert out[key] > 0
     assert out["update_ratio_c4_over_none"] == round(out["update_ms_c4"] / out["update_ms_none"], 2)
+
+
+def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
+    """benchmarks/touch_summary.py pairs a run's full and no-force evaluations, takes the training seed
+    from the run's name, leaves the protocol's own settings out of the overrides, and gives the gap."""
+    def evaluation(obs, eta, frames):
+        return {"exp_name": f"multistep-{obs}-tau8-case2-s3", "seed": 0,
+                "counters": {"frames": frames, "train_seconds": 1800.0},
+                "summary": {"eta": eta, "G": 100.0, "lost_hold_rate": 1 - eta}}
+
+    (tmp_path / "x_multistep_full_case2.json").write_text(json.dumps(evaluation("full", 0.52, 1000)))
+    (tmp_path / "x_multistep_no_force_case2.json").write_text(json.dumps(evaluation("no_force", 0.34, 1200)))
+    (tmp_path / "x_soak_full.json").write_text(json.dumps({"command": (
+        "-m velcro_rl.train logger=csv train.progress=false train.total_frames=10 train.max_minutes=5 "
+        "hydra.run.dir=outputs/x/full env=case2 obs=full seed=3 loss.gamma=0.99 +env.task_kwargs.a=1")}))
+    (tmp_path / "y_multistep_full_case2.json").write_text(json.dumps(evaluation("full", 0.40, 10)))
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "touch_summary.py"), "--dir", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    runs = {r["name"]: r for r in json.loads(proc.stdout.strip().splitlines()[-1])["runs"]}
+    assert runs["x"]["gap_points"] == 18.0 and runs["x"]["train_seed"] == 3
+    assert runs["x"]["overrides"] == "loss.gamma=0.99 +env.task_kwargs.a=1"
+    assert runs["x"]["full"]["minutes"] == 30.0 and runs["x"]["no_force"]["decisions"] == 1200
+    assert "gap_points" not in runs["y"] and runs["y"]["overrides"] is None
+    assert "| x | 3 | `loss.gamma=0.99 +env.task_kwargs.a=1` | 52 % (1,000, 30 min) | 34 % (1,200, 30 min) | +18 |" \
+        in proc.stdout
