@@ -56,7 +56,9 @@ def run_row(name: str, files: dict[str, Path], folder: Path) -> dict:
         }
         seed = re.search(r"-s(\d+)$", d.get("exp_name") or "")  # the training run's seed, not the evaluation's
         row.setdefault("train_seed", int(seed[1]) if seed else None)
-        row.setdefault("overrides", overrides_of(folder / f"{name}_soak_{obs}.json"))
+    # both agents of a pair run with the same overrides; the first soak record found tells them
+    row["overrides"] = next((o for o in (overrides_of(folder / f"{name}_soak_{obs}.json") for obs in files)
+                             if o is not None), None)
     if "full" in row and "no_force" in row:
         row["gap_points"] = round(100.0 * (row["full"]["success"] - row["no_force"]["success"]), 1)
     return row

@@ -280,6 +280,9 @@ def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
         "-m velcro_rl.train logger=csv train.progress=false train.total_frames=10 train.max_minutes=5 "
         "hydra.run.dir=outputs/x/full env=case2 obs=full seed=3 loss.gamma=0.99 +env.task_kwargs.a=1")}))
     (tmp_path / "y_multistep_full_case2.json").write_text(json.dumps(evaluation("full", 0.40, 10)))
+    (tmp_path / "z_multistep_full_case2.json").write_text(json.dumps(evaluation("full", 0.40, 10)))
+    (tmp_path / "z_multistep_no_force_case2.json").write_text(json.dumps(evaluation("no_force", 0.30, 10)))
+    (tmp_path / "z_soak_no_force.json").write_text(json.dumps({"command": "-m velcro_rl.train obs=no_force optim.lr=1e-4"}))
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "touch_summary.py"), "--dir", str(tmp_path)],
                           capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -288,5 +291,6 @@ def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
     assert runs["x"]["overrides"] == "loss.gamma=0.99 +env.task_kwargs.a=1"
     assert runs["x"]["full"]["minutes"] == 30.0 and runs["x"]["no_force"]["decisions"] == 1200
     assert "gap_points" not in runs["y"] and runs["y"]["overrides"] is None
+    assert runs["z"]["overrides"] == "optim.lr=1e-4"  # the pair's only soak record is the no-force one
     assert "| x | 3 | `loss.gamma=0.99 +env.task_kwargs.a=1` | 52 % (1,000, 30 min) | 34 % (1,200, 30 min) | +18 |" \
         in proc.stdout

@@ -21,7 +21,11 @@ _BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjt
 
 
 DIVERGED_PINCH_LOAD = 3.0
+"""Pinch loads above this many times the pinch's limit at one check are flagged as divergence: the
+load rises with the gripper's motion, so it crosses 1 (the pinch lets go) well before; measured,
+such jumps came from the strip solver under pulls of several hundred newtons (docs/simulator.md)."""
 RGBD_MAX_DEPTH = 4.0
+"""Depth (m) at which the camera image's depth channel is clipped (the camera is 2 m from the scene)."""
 
 
 def render_backend_error(what: str, err: Exception) -> RuntimeError:
@@ -31,10 +35,6 @@ def render_backend_error(what: str, err: Exception) -> RuntimeError:
         f"cannot render {what} ({type(err).__name__}: {err}). Rendering needs an offscreen GL backend: set "
         f"MUJOCO_GL=egl (MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r}) before starting Python "
         "(scripts/run.sh sets it where an EGL library exists)")
-"""Depth (m) at which the camera image's depth channel is clipped (the camera is 2 m from the scene)."""
-"""Pinch loads above this many times the pinch's limit at one check are flagged as divergence: the
-load rises with the gripper's motion, so it crosses 1 (the pinch lets go) well before; measured,
-such jumps came from the strip solver under pulls of several hundred newtons (docs/simulator.md)."""
 
 
 class VelcroPhysics(engine.Physics):
