@@ -500,3 +500,46 @@ def test_boundary_auxiliary_without_privileged_entries_names_them():
         loss(data)
     with pytest.raises(ValueError, match="aux_boundary_weight"):
         DQNConfig(aux_boundary_weight=-1.0)
+
+
+def _constant_state_fixed_point(loss_function: str, updates: int = 1500) -> float:
+    """Q of a one-state task (reward 5 per decision, 13 of 256 decisions end the episode), fitted from
+    zero by the loss with ``loss_function`` (target copied every 5 updates, plain SGD)."""
+    torch.manual_seed(0)
+    lin = nn.Linear(6, 6)
+    with torch.no_grad():
+        lin.weight.zero_()
+        lin.bias.zero_()
+    net = TensorDictModule(lin, in_keys=["position"], out_keys=["action_value"])
+    loss, updater = make_loss(net, DQNConfig(gamma=0.96, loss=loss_function, hard_period=5))
+    B = 256
+    term = torch.zeros(B, 1, 1, dtype=torch.bool)
+    term[:13] = True
+    batch = TensorDict({
+        "position": torch.zeros(B, 1, 6),
+        "action": torch.tensor(onehot(0)).long().expand(B, 1, 6).clone(),
+        "valid": torch.ones(B, 1, 1, dtype=torch.bool),
+        "next": {"position": torch.zeros(B, 1, 6), "reward": torch.full((B, 1, 1), 5.0),
+                 "macro_steps": torch.ones(B, 1, 1, dtype=torch.long), "terminated": term,
+                 "truncated": torch.zeros(B, 1, 1, dtype=torch.bool), "done": term.clone()},
+    }, batch_size=[B, 1])
+    opt = torch.optim.SGD(loss.parameters(), lr=0.5)
+    for _ in range(updates):
+        opt.zero_grad()
+        loss(batch.clone())["loss"].backward()
+        opt.step()
+        updater.step()
+    return float(lin.bias.detach()[0])
+
+
+def test_l2_learns_the_mean_return_huber_ignores_rare_episode_ends():
+    """The trap measured in docs/touch_experiments.md ("Q-values that ignore the lost holds"): at this
+    task's reward scale (hooks per decision, TD errors of tens) Huber's
+    unit-slope tails make the fit a median, and a median of targets ignores the decisions (here 5 %)
+    that end the episode. L2 converges to the expected return, ``r / (1 - gamma (1 - p))``; Huber to
+    about ``r / (1 - gamma)``, the value of an episode that never ends."""
+    p_end = 13 / 256
+    expected = 5.0 / (1.0 - 0.96 * (1.0 - p_end))  # 56.1
+    never_ends = 5.0 / (1.0 - 0.96)  # 125
+    assert _constant_state_fixed_point("l2") == pytest.approx(expected, rel=0.02)
+    assert _constant_state_fixed_point("huber") == pytest.approx(never_ends, rel=0.03)
