@@ -294,3 +294,46 @@ def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
     assert runs["z"]["overrides"] == "optim.lr=1e-4"  # the pair's only soak record is the no-force one
     assert "| x | 3 | `loss.gamma=0.99 +env.task_kwargs.a=1` | 52 % (1,000, 30 min) | 34 % (1,200, 30 min) | +18 |" \
         in proc.stdout
+
+
+def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_path):
+    """benchmarks/value_calibration.py on a tiny training run's checkpoint (fake velcro env): its
+    returns are the replay's own discounted rewards, episode by episode, and the figures are finite."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import value_calibration as vc
+    finally:
+        sys.path.pop(0)
+    np.testing.assert_allclose(vc.discounted_returns(np.array([1.0, 2.0, 3.0]), np.array([1, 2, 1]), 0.5),
+                               [1.0 + 0.5 * (2.0 + 0.25 * 3.0), 2.0 + 0.25 * 3.0, 3.0])
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO / "tests"), str(REPO)]), HYDRA_FULL_ERROR="1")
+    train = subprocess.run(
+        [sys.executable, "-m", "velcro_rl.train", "logger=csv", "env_factory=app_fakes:fake_load",
+         "+env.task_kwargs.time_limit=12", "env.norm_steps=10", "train.progress=false", "train.frames_per_batch=20",
+         "train.learning_starts=20", "train.updates_per_batch=1", "train.total_frames=120", "train.max_minutes=null",
+         "replay.batch_size=8", "eval.episodes=1", "agent.qnet.mlp_hidden=[32,32]", "agent.qnet.lstm_hidden=16",
+         "agent.qnet.tactile_lstm_hidden=16", "agent.qnet.tactile_hidden=32", "agent.qnet.feature_dim=16",
+         "tau=2", f"hydra.run.dir={run_dir}"],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+    assert train.returncode == 0, train.stderr[-3000:]
+    out = tmp_path / "cal.json"
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "value_calibration.py"), str(run_dir),
+                           "--out", str(out)], cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    row = json.loads(proc.stdout.strip().splitlines()[-1])["runs"][0]
+    assert row["episodes"] >= 1 and row["decisions"] >= row["episodes"]
+    assert all(np.isfinite(row[k]) for k in ("mean_q_taken", "mean_return", "fixed_point_with_ends"))
+    # the returns are the replay's: recompute the first stored complete episode's by hand
+    from tensordict import TensorDict
+
+    from velcro_rl.checkpoint import load_checkpoint
+
+    _, ckpt = load_checkpoint(run_dir)
+    storage = TensorDict.load_memmap(ckpt / "replay" / "buffer" / "storage")
+    episodes = vc.episode_indices(storage)
+    assert episodes and all(bool(storage["next", "terminated"][e[-1]]) for e in episodes)
+    rows = np.concatenate(episodes[-500:])
+    reward = storage["next", "reward"].reshape(-1).numpy()[rows]
+    assert row["mean_reward_per_decision"] == pytest.approx(float(reward.mean()), rel=1e-5)
+    assert json.loads(out.read_text())["runs"][0]["decisions"] == len(rows)
