@@ -27,7 +27,8 @@ env:
 # most of the full agent's compute: 79 % of the no-force agent's decisions per minute instead of
 # 43 %), lr 1e-4, 4-step targets inside each sampled slice and a target copy every 100 updates
 # (with 1-step targets and a copy every 250, an hour's updates move a reward back ~40 decisions;
-# a peel takes ~80).
+# a peel takes ~80). The TD loss is L2 (loss.loss, the DQNConfig default since 2026-12-21): Huber
+# fitted a median of the targets and ignored the lost holds (docs/touch_experiments.md).
 agent:
   qnet:
     tactile_lstm_hidden: 64

@@ -66,7 +66,7 @@ def hand_batch() -> TensorDict:
 
 
 def test_td_targets_by_hand():
-    loss = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, double_dqn=True)
+    loss = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, double_dqn=True, loss_function="huber")
     td = hand_batch()
     out = loss(td)
     expected = torch.tensor(
@@ -229,7 +229,7 @@ def test_burn_in_warms_state_and_is_excluded_from_loss():
     loss0(batch0)
     batch2 = data[:, 2:8].clone()
     batch2.set("position", batch2["position"].clone().requires_grad_(True))
-    loss2, _ = make_loss(q, DQNConfig(burn_in=2))
+    loss2, _ = make_loss(q, DQNConfig(burn_in=2, loss="huber"))
     out2 = loss2(batch2)
     # same values after the burn-in (the state is warmed up, not reset) ...
     torch.testing.assert_close(batch2["q_value"][:, 2:], batch0["q_value"][:, 2:], atol=1e-5, rtol=1e-5)
@@ -459,7 +459,7 @@ def test_boundary_auxiliary_adds_a_loss_that_training_lowers():
     opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
     first, first_deg = out["aux_loss"].item(), out["aux_direction_deg"].item()
     assert 0 < first_deg < 180 and out["aux_point_cm"] > 0
-    for _ in range(60):
+    for _ in range(120):  # the L2 TD term shares the trunk's updates
         out = loss(data.clone())
         opt.zero_grad()
         out["loss"].backward()
@@ -533,13 +533,14 @@ def _constant_state_fixed_point(loss_function: str, updates: int = 1500) -> floa
 
 
 def test_l2_learns_the_mean_return_huber_ignores_rare_episode_ends():
-    """The trap measured in docs/touch_experiments.md ("Q-values that ignore the lost holds"): at this
-    task's reward scale (hooks per decision, TD errors of tens) Huber's
+    """Why ``loss="l2"`` is the default (docs/touch_experiments.md, "Q-values that ignored the lost
+    holds"): at this task's reward scale (hooks per decision, TD errors of tens) Huber's
     unit-slope tails make the fit a median, and a median of targets ignores the decisions (here 5 %)
     that end the episode. L2 converges to the expected return, ``r / (1 - gamma (1 - p))``; Huber to
     about ``r / (1 - gamma)``, the value of an episode that never ends."""
     p_end = 13 / 256
     expected = 5.0 / (1.0 - 0.96 * (1.0 - p_end))  # 56.1
     never_ends = 5.0 / (1.0 - 0.96)  # 125
-    assert _constant_state_fixed_point("l2") == pytest.approx(expected, rel=0.02)
+    assert DQNConfig().loss == "l2"
+    assert _constant_state_fixed_point(DQNConfig().loss) == pytest.approx(expected, rel=0.02)
     assert _constant_state_fixed_point("huber") == pytest.approx(never_ends, rel=0.03)

@@ -25,7 +25,13 @@ class DQNConfig:
             reactive network. Sample ``slice_len`` = learning steps + ``burn_in``.
         clipped_double_q: the authors' variant, two independently initialised online networks (each with
             its own target) trained on the same target ``r + gamma^k min_i Q_i'(s', a_i*)``.
-        loss: ``"huber"`` (smooth L1) or ``"l2"`` (squared error).
+        loss: ``"l2"`` (squared error, the default) or ``"huber"`` (smooth L1 with threshold 1). L2
+            fits the mean of the TD targets, the expected return. With rewards of several hooks per
+            decision the TD errors are tens, so Huber works in its unit-slope tails: its fit is a
+            median, and a median ignores the minority of targets where the hold is lost. Measured on
+            case 2 (``benchmarks/value_calibration.py``): Huber's Q-values came out at 2.1 x the
+            returns that followed, the value of an episode that never ends; L2's at 1.18 x (full
+            agent), and the full agent peeled 51 % instead of 43 % (docs/touch_experiments.md).
         n_step: decisions of one sampled slice summed before bootstrapping (1 = one-step TD). A
             1-step target moves a reward back one decision per target copy: with ``hard_period`` 250
             and ~10k updates an hour, ~40 decisions, short of an 80-decision peel.
@@ -42,7 +48,7 @@ class DQNConfig:
     soft_tau: float = 0.005
     burn_in: int = 0
     clipped_double_q: bool = False
-    loss: str = "huber"
+    loss: str = "l2"
     n_step: int = 1
     aux_boundary_weight: float = 0.0
 

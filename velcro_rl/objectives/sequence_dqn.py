@@ -85,7 +85,7 @@ class SequenceDQNLoss(LossModule):
         value_network: Q-network TensorDict module writing ``"action_value"`` ``[..., A]``.
         gamma: discount per primitive.
         double_dqn, burn_in, clipped_double_q: see :class:`~velcro_rl.objectives.DQNConfig`.
-        loss_function: ``"huber"`` or ``"l2"``.
+        loss_function: ``"l2"`` (the mean of the targets) or ``"huber"`` (see ``DQNConfig.loss``).
         n_step: decisions summed before bootstrapping, inside the slice (``n_step_td_target``).
         value_network2: second network for ``clipped_double_q`` (default: a re-initialised deep copy).
         auxiliary: optional boundary-prediction head and loss (its parameters are this module's).
@@ -122,7 +122,7 @@ class SequenceDQNLoss(LossModule):
         double_dqn: bool = True,
         burn_in: int = 0,
         clipped_double_q: bool = False,
-        loss_function: str = "huber",
+        loss_function: str = "l2",
         value_network2: TensorDictModule | None = None,
         n_step: int = 1,
         auxiliary: nn.Module | None = None,
