@@ -1,6 +1,6 @@
 """Are a trained agent's Q-values calibrated? Q(s, a) against the discounted return that followed.
 
-Loads a training checkpoint that kept its replay (``checkpoint.keep_replay``, the default), takes the
+Loads a training checkpoint that kept its replay (``checkpoint.save_replay``, the default), takes the
 newest complete episodes in that replay, runs the checkpoint's Q-network over each of them from the
 episode's start (recurrent mode, the same inputs the loss reads), and compares, decision by decision:
 
@@ -77,7 +77,7 @@ def calibrate(run: str, episodes: int) -> dict:
     state, ckpt = load_checkpoint(run)
     storage_dir = ckpt / "replay" / "buffer" / "storage"
     if not storage_dir.is_dir():
-        raise SystemExit(f"{ckpt}: no replay was saved with this checkpoint (checkpoint.keep_replay=false?)")
+        raise SystemExit(f"{ckpt}: no replay was saved with this checkpoint (checkpoint.save_replay=false?)")
     cfg = state["config"]
     gamma = float(cfg["loss"]["gamma"])
     qnet = build_q_network(to_dataclass(QNetConfig, cfg["agent"]["qnet"]))
@@ -88,15 +88,16 @@ def calibrate(run: str, episodes: int) -> dict:
     if not rows_of:
         raise SystemExit(f"{ckpt}: no complete episode in the replay")
     keys = [k for k in qnet.in_keys if k in storage.keys()]
+    all_reward = storage["next", "reward"].reshape(-1).numpy()
+    all_macro = storage["next", "macro_steps"].reshape(-1).numpy()
     q_taken, q_greedy, returns, first_q, first_return, last_q, last_return = [], [], [], [], [], [], []
     with torch.no_grad(), set_recurrent_mode(True):
         for rows in rows_of:
-            td = TensorDict({k: storage[k][torch.as_tensor(rows)] for k in keys}, batch_size=[len(rows)])
+            index = torch.as_tensor(rows)
+            td = TensorDict({k: storage[k][index] for k in keys}, batch_size=[len(rows)])
             values = qnet(td.unsqueeze(0))["action_value"][0]  # [T, A]
-            action = storage["action"][torch.as_tensor(rows)].bool()
-            taken = values[action].numpy()
-            g = discounted_returns(storage["next", "reward"][torch.as_tensor(rows)].reshape(-1).numpy(),
-                                   storage["next", "macro_steps"][torch.as_tensor(rows)].reshape(-1).numpy(), gamma)
+            taken = values[storage["action"][index].bool()].numpy()
+            g = discounted_returns(all_reward[rows], all_macro[rows], gamma)
             q_taken.append(taken)
             q_greedy.append(values.max(-1).values.numpy())
             returns.append(g)
@@ -106,8 +107,8 @@ def calibrate(run: str, episodes: int) -> dict:
             last_return.append(g[-1])
     q_taken, q_greedy, returns = (np.concatenate(x) for x in (q_taken, q_greedy, returns))
     rows = np.concatenate(rows_of)
-    reward = float(storage["next", "reward"].reshape(-1)[torch.as_tensor(rows)].mean())
-    discount = float((gamma ** storage["next", "macro_steps"].reshape(-1)[torch.as_tensor(rows)].double()).mean())
+    reward = float(all_reward[rows].mean())
+    discount = float((gamma ** all_macro[rows].astype(np.float64)).mean())
     end_rate = len(rows_of) / len(rows)
     return {
         "run": str(run),

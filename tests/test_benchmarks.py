@@ -324,7 +324,7 @@ def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_
     row = json.loads(proc.stdout.strip().splitlines()[-1])["runs"][0]
     assert row["episodes"] >= 1 and row["decisions"] >= row["episodes"]
     assert all(np.isfinite(row[k]) for k in ("mean_q_taken", "mean_return", "fixed_point_with_ends"))
-    # the returns are the replay's: recompute the first stored complete episode's by hand
+    # the figures are the replay's: recompute the mean reward of the episodes it used
     from tensordict import TensorDict
 
     from velcro_rl.checkpoint import load_checkpoint
