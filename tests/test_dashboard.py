@@ -41,3 +41,33 @@ def test_run_tags_name_agent_obs_tau_env():
 
     cfg = OmegaConf.create({"agent": {"name": "multistep"}, "env": {"obs": "no_force", "tau": 4, "name": "train"}})
     assert run_tags(cfg) == ["agent:multistep", "obs:no_force", "tau:4", "env:train"]
+
+
+def test_wandb_close_returns_once_the_offline_run_is_on_disk(tmp_path, monkeypatch):
+    """wandb.finish() (0.31, offline) can return before its service has written the run file
+    (measured under load: 1 of 5 runs held only the 7-byte header when it returned). close()
+    must wait for the exit record; the waiter must also tell a torn file from a complete one."""
+    import shutil
+    import threading
+
+    from velcro_rl.logging_utils import MetricLogger, read_wandb_offline, wait_for_wandb_file
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    log = MetricLogger("wandb", tmp_path / "run", exp_name="close-test")
+    log.log({"train/loss": 1.5}, step=10)
+    log.close()
+    run = read_wandb_offline(tmp_path / "run")
+    assert run["complete"] and [row["train/loss"] for row in run["history"] if "train/loss" in row] == [1.5]
+
+    (done,) = (tmp_path / "run").glob("wandb/offline-run-*/run-*.wandb")
+    torn = tmp_path / "torn" / "run-torn.wandb"
+    torn.parent.mkdir()
+    torn.write_bytes(done.read_bytes()[:7])  # what finish() had left on disk in the failing runs
+    assert not wait_for_wandb_file(torn, timeout_s=0.3)
+    assert not read_wandb_offline(torn.parent)["complete"]
+    writer = threading.Timer(0.5, shutil.copyfile, args=(done, torn))  # the service catching up
+    writer.start()
+    try:
+        assert wait_for_wandb_file(torn, timeout_s=20)
+    finally:
+        writer.cancel()

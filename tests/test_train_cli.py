@@ -89,6 +89,7 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
         from velcro_rl.logging_utils import read_wandb_offline
 
         run = read_wandb_offline(tmp_path)
+        assert run["complete"], "train() returned before the W&B run file held its exit record"
         losses = [row for row in run["history"] if "train/loss" in row]
         # one row per logging call, on the dashboard's axes: decisions, episodes, training minutes
         assert losses and losses[-1]["time/decisions"] == 20, losses[-1:]

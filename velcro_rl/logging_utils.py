@@ -12,7 +12,9 @@ from __future__ import annotations
 import json
 import os
 import struct
+import time
 import uuid
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -134,6 +136,38 @@ def _wandb_records(path: Path):
             pending = b""
 
 
+def _wandb_record_kinds(path: Path) -> list[str]:
+    from wandb.proto import wandb_internal_pb2
+
+    kinds = []
+    for raw in _wandb_records(path):
+        record = wandb_internal_pb2.Record()
+        record.ParseFromString(raw)
+        kinds.append(record.WhichOneof("record_type"))
+    return kinds
+
+
+def wait_for_wandb_file(path: str | os.PathLike, timeout_s: float = 60.0, poll_s: float = 0.2) -> bool:
+    """Wait until a W&B run file holds its ``exit`` record; True once it does, False on timeout.
+
+    ``wandb.finish()`` (0.31, offline) can return before its service process has written the run
+    to disk: measured here under load, the file held only its 7-byte header when ``finish``
+    returned and every record a few seconds later. A job that exits at once (a cluster array task)
+    would lose the run; a reader would see an empty history.
+    """
+    path = Path(path)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if path.is_file() and "exit" in _wandb_record_kinds(path):
+                return True
+        except (OSError, ValueError):  # torn or not yet created: look again
+            pass
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
+
+
 def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     """Read back what an offline W&B run logged, without syncing it.
 
@@ -141,7 +175,9 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     ``offline-run-*`` folder. Returns ``{"history": [row, ...], "summary": {key: value}, "metrics":
     {name or glob: step metric}, "tags": [...], "group": str, "job_type": str}`` where each history
     row is a dict of the values logged in one ``wandb.log`` call and the summary holds the last value
-    of every key; ``metrics`` are the ``define_metric`` declarations.
+    of every key; ``metrics`` are the ``define_metric`` declarations; ``complete`` says whether the
+    file holds the run's ``exit`` record (False: the run is still going, was killed, or its service
+    has not finished writing: see :func:`wait_for_wandb_file`).
     """
     from wandb.proto import wandb_internal_pb2
 
@@ -151,6 +187,7 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
         raise FileNotFoundError(f"no offline W&B run under {root}")
     history, summary, metrics = [], {}, {}
     run: dict[str, Any] = {"tags": [], "group": "", "job_type": ""}
+    complete = False
     for raw in _wandb_records(files[-1]):
         record = wandb_internal_pb2.Record()
         record.ParseFromString(raw)
@@ -165,7 +202,9 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
             metrics[m.name or m.glob_name] = m.step_metric or None
         elif kind == "run":
             run = {"tags": list(record.run.tags), "group": record.run.run_group, "job_type": record.run.job_type}
-    return {"history": history, "summary": summary, "metrics": metrics, **run}
+        elif kind == "exit":
+            complete = True
+    return {"history": history, "summary": summary, "metrics": metrics, "complete": complete, **run}
 
 
 class MetricLogger:
@@ -305,7 +344,15 @@ class MetricLogger:
             return
         exp = self.logger.experiment
         if self.backend == "wandb":
+            sync_file = getattr(getattr(exp, "settings", None), "sync_file", None)
             exp.finish()
+            if sync_file and not wait_for_wandb_file(sync_file):
+                warnings.warn(
+                    f"W&B's service had not written the run's end to {sync_file} 60 s after finish(); "
+                    "the offline run may be incomplete",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
         elif self.backend == "tensorboard":
             exp.close()
         elif self.backend == "csv":
