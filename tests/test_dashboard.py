@@ -65,6 +65,9 @@ def test_wandb_close_returns_once_the_offline_run_is_on_disk(tmp_path, monkeypat
     torn.write_bytes(done.read_bytes()[:7])  # what finish() had left on disk in the failing runs
     assert not wait_for_wandb_file(torn, timeout_s=0.3)
     assert not read_wandb_offline(torn.parent)["complete"]
+    torn.write_bytes(done.read_bytes()[: done.stat().st_size // 2])  # cut inside a record, mid-write
+    assert not wait_for_wandb_file(torn, timeout_s=0.3)
+    assert not read_wandb_offline(torn.parent)["complete"]
     writer = threading.Timer(0.5, shutil.copyfile, args=(done, torn))  # the service catching up
     writer.start()
     try:

@@ -123,6 +123,8 @@ def _wandb_records(path: Path):
         if kind == 0 and length == 0:  # zero padding up to the next block
             pos += left
             continue
+        if pos + 7 + length > len(data):  # a record torn at the end (still being written, or killed)
+            return
         chunk = data[pos + 7:pos + 7 + length]
         pos += 7 + length
         if kind == 1:  # full record
@@ -136,18 +138,22 @@ def _wandb_records(path: Path):
             pending = b""
 
 
-def _wandb_record_kinds(path: Path) -> list[str]:
+def _wandb_parsed_records(path: Path):
+    """The run file's complete records as ``wandb_internal_pb2.Record`` messages, in order."""
     from wandb.proto import wandb_internal_pb2
 
-    kinds = []
     for raw in _wandb_records(path):
         record = wandb_internal_pb2.Record()
         record.ParseFromString(raw)
-        kinds.append(record.WhichOneof("record_type"))
-    return kinds
+        yield record
 
 
-def wait_for_wandb_file(path: str | os.PathLike, timeout_s: float = 60.0, poll_s: float = 0.2) -> bool:
+WANDB_CLOSE_TIMEOUT_S = 60.0
+"""How long :meth:`MetricLogger.close` waits for W&B's service to write the run's end."""
+
+
+def wait_for_wandb_file(path: str | os.PathLike, timeout_s: float = WANDB_CLOSE_TIMEOUT_S,
+                        poll_s: float = 0.2) -> bool:
     """Wait until a W&B run file holds its ``exit`` record; True once it does, False on timeout.
 
     ``wandb.finish()`` (0.31, offline) can return before its service process has written the run
@@ -159,9 +165,9 @@ def wait_for_wandb_file(path: str | os.PathLike, timeout_s: float = 60.0, poll_s
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            if path.is_file() and "exit" in _wandb_record_kinds(path):
+            if path.is_file() and any(r.WhichOneof("record_type") == "exit" for r in _wandb_parsed_records(path)):
                 return True
-        except (OSError, ValueError):  # torn or not yet created: look again
+        except (OSError, ValueError):  # not yet created, or no header yet: look again
             pass
         if time.monotonic() >= deadline:
             return False
@@ -179,8 +185,6 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     file holds the run's ``exit`` record (False: the run is still going, was killed, or its service
     has not finished writing: see :func:`wait_for_wandb_file`).
     """
-    from wandb.proto import wandb_internal_pb2
-
     root = Path(run_dir)
     files = sorted(root.glob("run-*.wandb")) or sorted(root.glob("wandb/offline-run-*/run-*.wandb"))
     if not files:
@@ -188,9 +192,7 @@ def read_wandb_offline(run_dir: str | os.PathLike) -> dict[str, Any]:
     history, summary, metrics = [], {}, {}
     run: dict[str, Any] = {"tags": [], "group": "", "job_type": ""}
     complete = False
-    for raw in _wandb_records(files[-1]):
-        record = wandb_internal_pb2.Record()
-        record.ParseFromString(raw)
+    for record in _wandb_parsed_records(files[-1]):
         kind = record.WhichOneof("record_type")
         if kind == "history":
             history.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in record.history.item})
@@ -348,7 +350,8 @@ class MetricLogger:
             exp.finish()
             if sync_file and not wait_for_wandb_file(sync_file):
                 warnings.warn(
-                    f"W&B's service had not written the run's end to {sync_file} 60 s after finish(); "
+                    f"W&B's service had not written the run's end to {sync_file} "
+                    f"{WANDB_CLOSE_TIMEOUT_S:.0f} s after finish(); "
                     "the offline run may be incomplete",
                     RuntimeWarning,
                     stacklevel=2,
