@@ -7,6 +7,8 @@
 # With DECISIONS=<n> in the environment the budget is n decisions per run instead (the same number of
 # learner updates on any machine: updates follow decisions), and <minutes> is only a safety cap:
 #   DECISIONS=150000 bash scripts/touch_pair.sh b150_s0 0 240
+# With OBS=<obs> (e.g. OBS=full) only that observation set is trained and evaluated: two seeds of one
+# set can then share the two cores (the pair's other half is run later, on the same budget).
 # Results: results/touch/<name>_soak_<obs>.json, results/touch/<name>_multistep_<obs>_case2.json.
 # Run it in the background (it takes minutes + ~2): setsid nohup bash scripts/touch_pair.sh ... &
 set -euo pipefail
@@ -14,9 +16,10 @@ cd "$(dirname "$0")/.."
 name="$1"; seed="$2"; minutes="${3:-40}"; shift 3 || shift $#
 PY=.venv/bin/python
 decisions="${DECISIONS:-10000000}"
+obs_sets="${OBS:-full no_force}"
 mkdir -p outputs results/touch/training_logs
 pids=()
-for obs in full no_force; do
+for obs in $obs_sets; do
   "$PY" benchmarks/soak.py --minutes "$minutes" --frames 10000000 --run-dir "outputs/$name/$obs" \
     --out "results/touch/${name}_soak_${obs}.json" -- env=case2 obs="$obs" seed="$seed" \
     train.total_frames="$decisions" train.max_minutes="$minutes" "$@" > "outputs/${name}_${obs}_soak.log" 2>&1 &
@@ -25,21 +28,21 @@ done
 for pid in "${pids[@]}"; do
   wait "$pid" || { echo "a training run failed: see outputs/${name}_*_soak.log" >&2; exit 1; }
 done
-for obs in full no_force; do
+for obs in $obs_sets; do
   bash scripts/run.sh evaluate checkpoint="outputs/$name/$obs" case=2 episodes=100 workers=1 progress=false \
     output="results/touch/${name}_multistep_${obs}_case2.json" hydra.run.dir="outputs/${name}_eval_${obs}" &
 done
 wait
-for obs in full no_force; do
+for obs in $obs_sets; do
   dest="results/touch/training_logs/${name}_${obs}"
   mkdir -p "$dest"
   cp -r "outputs/$name/$obs/logs" "outputs/$name/$obs/events.jsonl" "outputs/$name/$obs/summary.json" \
     "outputs/$name/$obs/config.yaml" "$dest/"  # a missing file means the run failed: stop here
 done
-"$PY" - "$name" <<'PY'
+"$PY" - "$name" "$obs_sets" <<'PY'
 import json, sys
 name = sys.argv[1]
-for obs in ("full", "no_force"):
+for obs in sys.argv[2].split():
     d = json.load(open(f"results/touch/{name}_multistep_{obs}_case2.json"))
     print(obs, "eta", d["summary"]["eta"], "decisions", d["counters"]["frames"], "action_share",
           [round(x, 2) for x in d["summary"]["action_share"]])
