@@ -1,5 +1,8 @@
 """Every "touch matters" run in ``results/touch/`` in one table: what it changed, how long it trained,
-and how the full and the no-force agents did on the first 100 case-2 test geometries.
+and how the full and the no-force agents did on the case-2 test geometries they were evaluated on
+(the first 100 in ``results/touch``; all 500 in ``results/touch/case2_500``). Where both agents of a
+run ran the same geometries, the JSON's ``paired`` entry counts the strips both, only one, or neither
+peeled, with McNemar's exact (sign) test on the strips only one peeled.
 
 A run is named by its evaluation files, ``<name>_multistep_<obs>_case2.json`` (written by
 ``scripts/touch_pair.sh`` or by hand); its overrides are read from the matching soak record
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 from pathlib import Path
 
@@ -41,11 +45,30 @@ def overrides_of(soak_file: Path) -> str | None:
     return " ".join(kept)
 
 
+def paired_outcomes(full_episodes: list[dict], no_force_episodes: list[dict]) -> dict | None:
+    """Both agents' outcomes geometry by geometry: how many strips both, only one, or neither peeled,
+    and the exact two-sided sign test on the strips only one of them peeled (McNemar's exact test).
+    None unless both evaluations ran the same geometries (same indices and geometry records)."""
+    key = lambda e: (e.get("index"), json.dumps(e.get("geometry"), sort_keys=True))  # noqa: E731
+    if not full_episodes or [key(e) for e in full_episodes] != [key(e) for e in no_force_episodes]:
+        return None
+    pairs = [(bool(a["success"]), bool(b["success"])) for a, b in zip(full_episodes, no_force_episodes)]
+    full_only = sum(a and not b for a, b in pairs)
+    no_force_only = sum(b and not a for a, b in pairs)
+    discordant = full_only + no_force_only
+    tail = sum(math.comb(discordant, k) for k in range(min(full_only, no_force_only) + 1)) / 2.0 ** discordant
+    return {"episodes": len(pairs), "both": sum(a and b for a, b in pairs), "full_only": full_only,
+            "no_force_only": no_force_only, "neither": sum(not (a or b) for a, b in pairs),
+            "sign_test_p": min(1.0, 2.0 * tail) if discordant else 1.0}
+
+
 def run_row(name: str, files: dict[str, Path], folder: Path) -> dict:
     """One run's figures: per observation set, decisions, minutes of training, success, G, lost holds."""
     row: dict = {"name": name}
+    episodes: dict[str, list] = {}
     for obs, path in files.items():
         d = json.loads(path.read_text())
+        episodes[obs] = d.get("episodes") or []
         counters, summary = d.get("counters") or {}, d["summary"]
         row[obs] = {
             "decisions": counters.get("frames"),
@@ -53,6 +76,7 @@ def run_row(name: str, files: dict[str, Path], folder: Path) -> dict:
             "success": summary["eta"],
             "G": summary["G"],
             "lost_hold": summary["lost_hold_rate"],
+            "episodes": summary.get("episodes", len(episodes[obs]) or None),
         }
         seed = re.search(r"-s(\d+)$", d.get("exp_name") or "")  # the training run's seed, not the evaluation's
         row.setdefault("train_seed", int(seed[1]) if seed else None)
@@ -61,6 +85,9 @@ def run_row(name: str, files: dict[str, Path], folder: Path) -> dict:
                              if o is not None), None)
     if "full" in row and "no_force" in row:
         row["gap_points"] = round(100.0 * (row["full"]["success"] - row["no_force"]["success"]), 1)
+        paired = paired_outcomes(episodes["full"], episodes["no_force"])
+        if paired is not None:
+            row["paired"] = paired
     return row
 
 

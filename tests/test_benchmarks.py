@@ -294,6 +294,31 @@ def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
     assert runs["z"]["overrides"] == "optim.lr=1e-4"  # the pair's only soak record is the no-force one
     assert "| x | 3 | `loss.gamma=0.99 +env.task_kwargs.a=1` | 52 % (1,000, 30 min) | 34 % (1,200, 30 min) | +18 |" \
         in proc.stdout
+    assert "paired" not in runs["x"]  # no episode records: nothing to pair
+
+
+def test_touch_summary_pairs_outcomes_geometry_by_geometry():
+    """The paired counts and McNemar's exact test of touch_summary, against counts done by hand; runs
+    on different geometries are not paired."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import touch_summary as ts
+    finally:
+        sys.path.pop(0)
+
+    def episodes(successes, offset=0.0):
+        return [{"index": i, "geometry": {"offset": [offset, float(i)]}, "success": ok}
+                for i, ok in enumerate(successes)]
+
+    full = episodes([True] * 5 + [True, False, False])
+    no_force = episodes([False] * 5 + [True, False, True])
+    paired = ts.paired_outcomes(full, no_force)
+    assert (paired["both"], paired["full_only"], paired["no_force_only"], paired["neither"]) == (1, 5, 1, 1)
+    # 6 discordant strips, 1 against: two-sided p = 2 (C(6,0) + C(6,1)) / 2^6 = 14 / 64
+    assert paired["sign_test_p"] == pytest.approx(14 / 64)
+    assert ts.paired_outcomes(full[:5], no_force[:5])["sign_test_p"] == pytest.approx(2 / 32)
+    assert ts.paired_outcomes(full, episodes([False] * 8, offset=1.0)) is None
+    assert ts.paired_outcomes(full, no_force[:-1]) is None
 
 
 def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_path):
