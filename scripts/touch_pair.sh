@@ -9,6 +9,7 @@
 #   DECISIONS=150000 bash scripts/touch_pair.sh b150_s0 0 240
 # With OBS=<obs> (e.g. OBS=full) only that observation set is trained and evaluated: two seeds of one
 # set can then share the two cores (the pair's other half is run later, on the same budget).
+# scripts/touch_solo.sh runs the two halves one after the other, each alone on the machine.
 # Results: results/touch/<name>_soak_<obs>.json, results/touch/<name>_multistep_<obs>_case2.json.
 # Run it in the background (it takes minutes + ~2): setsid nohup bash scripts/touch_pair.sh ... &
 set -euo pipefail
