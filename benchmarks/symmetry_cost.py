@@ -26,50 +26,15 @@ import time
 
 import _common  # noqa: F401  (puts the repository on sys.path)
 import torch
-from tensordict import TensorDict
+from _learner import synthetic_slices
 
 from velcro_rl.modules import QNetConfig, build_q_network
 from velcro_rl.objectives import DQNConfig, make_loss
-
-SAMPLES_PER_PRIMITIVE = 15
 
 
 def _network(symmetry: str):
     torch.manual_seed(0)
     return build_q_network(QNetConfig(tactile_lstm_hidden=64, tactile_hidden=128, symmetry=symmetry))
-
-
-def _batch(net, batch: int, slice_len: int, tau: int, lead: tuple) -> TensorDict:
-    """Random observations shaped like the replay's slices (``lead = (batch, slice_len)``) or a step."""
-    g = torch.Generator().manual_seed(1)
-    length = tau * SAMPLES_PER_PRIMITIVE
-    mask = torch.zeros(*lead, length, dtype=torch.bool)
-    mask[..., :SAMPLES_PER_PRIMITIVE] = True
-    state_shape = tuple(net.make_primer().primers["recurrent_state_h"].shape)
-    td = TensorDict(
-        {
-            "tactile": torch.randn(*lead, length, 12, generator=g) * mask.unsqueeze(-1),
-            "tactile_mask": mask,
-            "position": torch.randn(*lead, 6, generator=g),
-            "is_init": torch.zeros(*lead, 1, dtype=torch.bool),
-            "recurrent_state_h": torch.zeros(*lead, *state_shape),
-            "recurrent_state_c": torch.zeros(*lead, *state_shape),
-        },
-        batch_size=list(lead),
-    )
-    if len(lead) == 2:
-        td["is_init"][:, 0] = True
-        actions = torch.randint(0, 6, lead, generator=g)
-        td["action"] = torch.nn.functional.one_hot(actions, 6)
-        nxt = td.select("tactile", "tactile_mask", "position").clone()
-        nxt["reward"] = torch.rand(*lead, 1, generator=g)
-        nxt["done"] = torch.zeros(*lead, 1, dtype=torch.bool)
-        nxt["terminated"] = torch.zeros(*lead, 1, dtype=torch.bool)
-        nxt["truncated"] = torch.zeros(*lead, 1, dtype=torch.bool)
-        nxt["macro_steps"] = torch.ones(*lead, 1, dtype=torch.long)
-        td["next"] = nxt
-        td["valid"] = torch.ones(*lead, 1, dtype=torch.bool)
-    return td
 
 
 def _timed(fn) -> float:
@@ -92,8 +57,8 @@ def main() -> None:
         net = _network(symmetry)
         loss, _ = make_loss(net, DQNConfig(n_step=4))
         optim = torch.optim.RMSprop(loss.parameters(), lr=1e-4)
-        slices = _batch(net, args.batch, args.slice_len, args.tau, (args.batch, args.slice_len))
-        step = _batch(net, 1, 1, args.tau, ())
+        slices = synthetic_slices(net, (args.batch, args.slice_len), args.tau)
+        step = synthetic_slices(net, (), args.tau)
 
         def update(loss=loss, optim=optim, slices=slices):
             optim.zero_grad()

@@ -266,6 +266,21 @@ def test_symmetry_cost_times_both_networks():
     assert out["update_ratio_c4_over_none"] == round(out["update_ms_c4"] / out["update_ms_none"], 2)
 
 
+def test_learner_update_compares_the_tactile_groupings():
+    """benchmarks/learner_update.py times both groupings of the tactile rows on the same slices and
+    finds the same features with either (the grouping is for speed only)."""
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "learner_update.py"), "--repeats", "1",
+                           "--batch", "4"], capture_output=True, text=True, timeout=280, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    for key in ("update_cpu_ms_exact", "update_cpu_ms_buckets", "update_wall_ms_exact", "update_wall_ms_buckets"):
+        assert out[key] > 0
+    ratio = out["update_cpu_ms_exact"] / out["update_cpu_ms_buckets"]
+    assert out["update_cpu_ratio_exact_over_buckets"] == round(ratio, 3)
+    assert sum(out["primitives_drawn"]) == 4 * out["slice_len"]
+    assert out["max_feature_difference"] < 1e-5
+
+
 def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
     """benchmarks/touch_summary.py pairs a run's full and no-force evaluations, takes the training seed
     from the run's name, leaves the protocol's own settings out of the overrides, and gives the gap."""

@@ -285,18 +285,32 @@ def test_exploration_replaces_action_only_when_exploring():
         assert torch.equal(policy(td.clone())["action"], greedy)
 
 
-def test_tactile_length_buckets_do_not_change_features():
+def test_tactile_length_groups_do_not_change_features():
+    """Rows of one valid length share an LSTM call (exact groups), or, with more distinct lengths than
+    ``exact_groups``, sorted rows share ``buckets`` calls: the features are the same either way and
+    equal each row run alone on exactly its valid samples."""
     torch.manual_seed(0)
     from velcro_rl.modules import TactileSequenceNet
 
-    net = TactileSequenceNet(C, lstm_hidden=8, hidden=8, feature_dim=4, buckets=4)
-    obs = random_obs(17, seed=8)
+    net = TactileSequenceNet(C, lstm_hidden=8, hidden=8, feature_dim=4, buckets=4, exact_groups=L)
+    obs = random_obs(40, seed=8)  # lengths 1..L
     obs["tactile_mask"][3] = False  # one empty row
-    bucketed = net(obs["tactile"], obs["tactile_mask"])
-    net.buckets = 1
-    torch.testing.assert_close(bucketed, net(obs["tactile"], obs["tactile_mask"]))
+    calls = []
+    net.lstm.register_forward_hook(lambda module, args, out: calls.append(args[0].shape))
+    exact = net(obs["tactile"], obs["tactile_mask"])
+    lengths = obs["tactile_mask"].sum(-1)
+    distinct = sorted(set(lengths[lengths > 0].tolist()))
+    # one call per distinct valid length, each exactly that long: no padding is run
+    assert [shape[1] for shape in calls] == distinct
+    assert sum(shape[0] for shape in calls) == int((lengths > 0).sum())
+    for groups, buckets in ((0, 4), (0, 1), (len(distinct) - 1, 3)):
+        net.exact_groups, net.buckets = groups, buckets
+        calls.clear()
+        torch.testing.assert_close(exact, net(obs["tactile"], obs["tactile_mask"]))
+        assert len(calls) == buckets
     # reference: run each row alone on exactly its valid samples
-    for i in (0, 5, 16):
+    for i in (0, 5, 16, 39):
         n = int(obs["tactile_mask"][i].sum())
         out, _ = net.lstm(obs["tactile"][i : i + 1, :n])
-        torch.testing.assert_close(bucketed[i], net.mlp(out[0, -1]))
+        torch.testing.assert_close(exact[i], net.mlp(out[0, -1]))
+    torch.testing.assert_close(exact[3], net.mlp(torch.zeros(8)))

@@ -26,14 +26,19 @@ class TactileSequenceNet(nn.Module):
         lstm_hidden: LSTM hidden size.
         hidden: width of the first linear layer.
         feature_dim: size of ``z``.
-        buckets: rows are grouped by valid length into this many LSTM calls (speed only).
+        buckets: rows are grouped by valid length into this many LSTM calls when they have more than
+            ``exact_groups`` distinct lengths (speed only).
+        exact_groups: up to this many distinct valid lengths, each length gets its own LSTM call
+            (speed only; see :meth:`_length_groups`).
     """
 
     def __init__(
-        self, channels: int = 12, lstm_hidden: int = 234, hidden: int = 512, feature_dim: int = 150, buckets: int = 4
+        self, channels: int = 12, lstm_hidden: int = 234, hidden: int = 512, feature_dim: int = 150, buckets: int = 4,
+        exact_groups: int = 8,
     ):
         super().__init__()
         self.buckets = max(1, int(buckets))
+        self.exact_groups = max(0, int(exact_groups))
         self.lstm = nn.LSTM(channels, lstm_hidden, batch_first=True)
         self.mlp = nn.Sequential(nn.Linear(lstm_hidden, hidden), nn.ReLU(), nn.Linear(hidden, feature_dim))
         self.feature_dim = feature_dim
@@ -48,20 +53,38 @@ class TactileSequenceNet(nn.Module):
         hidden_size = self.lstm.hidden_size
         if n == 0:
             return x.new_zeros(*lead, hidden_size)
-        # stable sort puts valid samples first, keeping their order
-        order = torch.argsort((~m).to(torch.int8), dim=-1, stable=True)
-        x = torch.gather(x, 1, order.unsqueeze(-1).expand(-1, -1, channels))
+        if not bool((m[:, 1:] <= m[:, :-1]).all()):
+            # Some valid samples come after padding (MacroActionTransform writes them first, other
+            # callers may not): a stable sort puts them first, keeping their order.
+            order = torch.argsort((~m).to(torch.int8), dim=-1, stable=True)
+            x = torch.gather(x, 1, order.unsqueeze(-1).expand(-1, -1, channels))
         lengths = m.sum(-1)
-        # Rows sorted by length run in a few buckets, each unpacked up to its longest valid prefix; the
-        # output at each row's last valid sample is kept. The LSTM is causal, so the padding after it
-        # cannot reach it. (On CPU the backward pass of a packed sequence is ~7x slower than this.)
+        # Each group of rows runs unpacked up to its longest valid prefix and keeps the output at each
+        # row's last valid sample; the LSTM is causal, so the padding after it cannot reach it. (On CPU
+        # the backward pass of a packed sequence is ~7x slower than this.)
         h = x.new_zeros(n, hidden_size)
-        for rows in torch.argsort(lengths).chunk(self.buckets):
+        for rows in self._length_groups(lengths):
             lens = lengths[rows]
-            out, _ = self.lstm(x[rows, : max(int(lens.max()), 1)])
-            last = out[torch.arange(rows.numel(), device=out.device), (lens - 1).clamp(min=0)]
-            h = h.index_copy(0, rows, torch.where((lens > 0).unsqueeze(-1), last, torch.zeros_like(last)))
+            out, _ = self.lstm(x[rows, : int(lens.max())])
+            last = out[torch.arange(rows.numel(), device=out.device), lens - 1]
+            h = h.index_copy(0, rows, last)
         return h.reshape(*lead, hidden_size)
+
+    def _length_groups(self, lengths: torch.Tensor) -> list[torch.Tensor]:
+        """Row indices per LSTM call; rows without a valid sample are left out (their summary is zero).
+
+        Rows of one valid length share a call when there are at most ``exact_groups`` lengths (the
+        multi-step agent's ``15 k`` samples, k = 1..tau: no padding is run at all); otherwise the rows,
+        sorted by length, are cut into ``buckets`` calls.
+        """
+        nonempty = torch.nonzero(lengths > 0).squeeze(1)
+        if nonempty.numel() == 0:
+            return []
+        distinct = torch.unique(lengths[nonempty])
+        if distinct.numel() <= self.exact_groups:
+            return [nonempty[lengths[nonempty] == length] for length in distinct]
+        ordered = nonempty[torch.argsort(lengths[nonempty])]
+        return list(ordered.chunk(self.buckets))
 
     def forward(self, tactile: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:  # noqa: D102
         return self.mlp(self.summary(tactile, mask))
