@@ -1,6 +1,7 @@
 """What one learner update of the default full agent costs, with the tactile rows grouped by exact
 valid length (``TactileSequenceNet.exact_groups``, the default) against the sorted buckets used
-before 2026-12-24 (``exact_groups=0``), side by side.
+before 2026-12-24 (``exact_groups=0``), side by side. (The change's other part, no sort of the
+samples when the valid ones are already in front, is in both: this isolates the grouping.)
 
 One update as the trainer makes it (``Trainer._update``): the loss over a ``[batch, slice_len]``
 slice in recurrent mode (the online and the target network, each over ``slice_len + 1`` decisions),
@@ -9,9 +10,10 @@ synthetic (random values) but their tactile histories have the valid lengths of 
 ``15 k`` samples for a decision of ``k`` primitives, ``k`` drawn from ``--primitives`` (a histogram of
 ``k = 1..tau``; the default is the one measured below) or from a saved replay (``--replay``).
 
-The default histogram: the ``("next", "macro_steps")`` of the 41,580 stored decisions in the replay
-of the obs=full run of ``scripts/touch_solo.sh solo2_s1 1 60 loss.loss=l2`` at its 10-minute
-checkpoint (2026-12-24): 92 % of the decisions are one primitive, 1.5 % the full ``tau = 8``.
+The default histogram: the ``("next", "macro_steps")`` of the decisions in the replay of the obs=full
+run of ``scripts/touch_solo.sh solo2_s1 1 60 loss.loss=l2`` at its end (2026-12-24; the last 50,000
+decisions of 225,200): 96.4 % of the decisions are one primitive, 1.5 % the full ``tau = 8`` (at its
+10-minute checkpoint, still exploring more: 92.2 % and 1.5 %).
 
 Rounds alternate between the two groupings; medians over ``--repeats`` rounds of the process CPU time
 (which a busy machine inflates less than the wall time) and of the wall time. The features of both
@@ -40,7 +42,7 @@ from torchrl.modules import set_recurrent_mode
 from velcro_rl.modules import QNetConfig, TactileSequenceNet, build_q_network
 from velcro_rl.objectives import DQNConfig, make_loss
 
-MEASURED_PRIMITIVES = (0.9224, 0.047, 0.0072, 0.004, 0.0017, 0.0018, 0.0012, 0.0146)
+MEASURED_PRIMITIVES = (0.9644, 0.0108, 0.0044, 0.0021, 0.0014, 0.0012, 0.0011, 0.0147)
 """Share of decisions with k = 1..8 primitives in a real training replay (see the module docstring)."""
 
 GROUPINGS = {"exact": 8, "buckets": 0}

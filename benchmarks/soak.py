@@ -117,6 +117,9 @@ def main(argv=None) -> dict:
            f"hydra.run.dir={run_dir}", *args.overrides]
     print("running:", " ".join(cmd), flush=True)
     run_dir.mkdir(parents=True, exist_ok=True)
+    # Taken now, not at the end: the run imports the code checked out at its start, and a commit made
+    # while it runs must not be recorded as the one it ran.
+    machine = machine_info()
     log_file = open(run_dir / "soak.log", "a")  # the run's own output
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=log_file, stderr=subprocess.STDOUT, start_new_session=True)
     t0 = time.monotonic()
@@ -149,7 +152,7 @@ def main(argv=None) -> dict:
         log_file.close()
     result = {"benchmark": "soak", "command": " ".join(cmd[1:]), "run_dir": str(run_dir),
               "exit_status": proc.returncode, **summarize(samples, args.settle_minutes),
-              "machine": machine_info()}
+              "machine": machine, "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     return save_and_emit(args.out, result, samples=samples)
 
 

@@ -129,6 +129,8 @@ def test_soak_samples_memory_and_throughput(tmp_path):
     assert samples[-1]["rss_children_mb"] > 50  # the collector worker is measured too
     assert result["decisions_per_s"]["median"] > 0 and result["rss_growth_after_settle_pct"] is not None
     assert (tmp_path / "run" / "checkpoints" / "LATEST").is_file()
+    # the commit and date recorded are those of the start (the code the run imported), not of the end
+    assert result["machine"]["date_utc"] < result["ended_utc"]
 
 
 @pytest.mark.timeout(240)
