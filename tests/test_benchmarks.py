@@ -17,9 +17,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Generous limits: they catch a hang, not slowness. The first benchmark of a fresh clone compiles the
 # numba kernels (~10 s on the machines of 12-15, over 100 s on a slow, loaded one).
-def _run(script: str, *args: str, timeout: float = 280.0) -> dict:
+def _run(script: str, *args: str, timeout: float = 280.0, quick: bool = True) -> dict:
+    """Run ``benchmarks/<script>`` (with ``--quick`` unless told not to); its last stdout line's JSON."""
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), "--quick", *args],
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), *(["--quick"] if quick else []), *args],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, f"{script} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     lines = [line for line in proc.stdout.splitlines() if line.strip()]
@@ -259,10 +260,7 @@ def test_open_loop_law_quick(tmp_path):
 
 def test_symmetry_cost_times_both_networks():
     """benchmarks/symmetry_cost.py runs and reports both networks' update and act times."""
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "symmetry_cost.py"), "--repeats", "1",
-                           "--batch", "4"], capture_output=True, text=True, timeout=280, cwd=REPO)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = _run("symmetry_cost.py", "--repeats", "1", "--batch", "4", quick=False)
     for key in ("update_ms_none", "update_ms_c4", "act_ms_none", "act_ms_c4"):
         assert out[key] > 0
     assert out["update_ratio_c4_over_none"] == round(out["update_ms_c4"] / out["update_ms_none"], 2)
@@ -271,10 +269,7 @@ def test_symmetry_cost_times_both_networks():
 def test_learner_update_compares_the_tactile_groupings():
     """benchmarks/learner_update.py times both groupings of the tactile rows on the same slices and
     finds the same features with either (the grouping is for speed only)."""
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "learner_update.py"), "--repeats", "1",
-                           "--batch", "4"], capture_output=True, text=True, timeout=280, cwd=REPO)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = _run("learner_update.py", "--repeats", "1", "--batch", "4", quick=False)
     for key in ("update_cpu_ms_exact", "update_cpu_ms_buckets", "update_wall_ms_exact", "update_wall_ms_buckets"):
         assert out[key] > 0
     ratio = out["update_cpu_ms_exact"] / out["update_cpu_ms_buckets"]
