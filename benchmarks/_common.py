@@ -52,6 +52,11 @@ def parse_overrides(items) -> dict:
     return overrides
 
 
+def utc_now() -> str:
+    """The current UTC time as ``YYYY-MM-DDTHH:MM:SSZ`` (the format of every benchmark's dates)."""
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
 def machine_info() -> dict:
     """Host, CPU and library versions, and the UTC date."""
     cpu = platform.processor() or ""
@@ -63,7 +68,7 @@ def machine_info() -> dict:
     except OSError:
         pass
     info = {"host": socket.gethostname(), "cpu": cpu, "cpus": os.cpu_count(), "python": platform.python_version(),
-            "date_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+            "date_utc": utc_now()}
     try:
         info["load_avg_1min"] = round(os.getloadavg()[0], 2)
     except OSError:

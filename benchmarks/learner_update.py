@@ -45,7 +45,8 @@ from velcro_rl.objectives import DQNConfig, make_loss
 MEASURED_PRIMITIVES = (0.9644, 0.0108, 0.0044, 0.0021, 0.0014, 0.0012, 0.0011, 0.0147)
 """Share of decisions with k = 1..8 primitives in a real training replay (see the module docstring)."""
 
-GROUPINGS = {"exact": 8, "buckets": 0}
+GROUPINGS = {"exact": TactileSequenceNet().exact_groups, "buckets": 0}
+"""``exact_groups`` per grouping: the encoder's default, and 0 (always the sorted buckets)."""
 
 
 def replay_histogram(path: Path, tau: int) -> list[float]:

@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, machine_info, save_and_emit  # noqa: E402
+from _common import REPO, machine_info, save_and_emit, utc_now  # noqa: E402
 
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
 
@@ -152,7 +152,7 @@ def main(argv=None) -> dict:
         log_file.close()
     result = {"benchmark": "soak", "command": " ".join(cmd[1:]), "run_dir": str(run_dir),
               "exit_status": proc.returncode, **summarize(samples, args.settle_minutes),
-              "machine": machine, "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+              "machine": machine, "ended_utc": utc_now()}
     return save_and_emit(args.out, result, samples=samples)
 
 
