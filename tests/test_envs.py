@@ -391,6 +391,60 @@ def test_compiled_strip_step_matches_the_numpy_reference(geometry, fold):
     assert (folded_steps > 0) if fold else (folded_steps == 0)  # the fold law took part where it is on
 
 
+class _SolveOnceLoopStrip(Strip):
+    """A strip stepped by the Python loop of :meth:`Strip.solve_once` calls that ``Strip.step`` was
+    before its loop was compiled: the reference for the compiled Newton loop."""
+
+    def step(self, handle_points, handle_centre, dt):
+        handle_points = np.ascontiguousarray(handle_points, float)
+        handle_centre = np.ascontiguousarray(handle_centre, float)
+        self._update_fold(handle_points)
+        previous = None
+        for iteration in range(1, self.params.newton_iterations + 1):
+            if not self.solve_once(handle_points, handle_centre, dt):
+                break
+            force = self.handle_wrench[:3]
+            if previous is not None and np.abs(force - previous).max() <= self.params.wrench_tolerance:
+                break
+            previous = force.copy()
+        self.last_iterations = iteration
+
+
+@pytest.mark.parametrize("fold", [False, True], ids=["membrane", "fold_opening"])
+def test_compiled_newton_loop_is_the_solve_once_loop(fold):
+    """``Strip.step`` (one compiled call) gives bit for bit what the loop of ``solve_once`` calls
+    gives: positions, the handle's wrench, stiffness and linear response, the solves and passes it
+    took, through peels whose steps take from 2 up to the cap of linearised solves."""
+    params = ModelParams(hook_fold_opening=fold)
+    geometry = Geometry("cylinder", radius=0.6)
+    anchors, normals, surface = strip_layout(geometry, params)
+    handle = handle_attachment_points(geometry, params)
+    compiled, reference = (cls(anchors, normals, surface, handle, params.strip_params())
+                           for cls in (Strip, _SolveOnceLoopStrip))
+    rng = np.random.default_rng(3)
+    drift = (0.006 * compiled._along[0] + 0.002 * normals[0, 0] if fold
+             else np.array([0.0, 0.0, 0.004]) + 0.002 * normals[0, 0])
+    solves = set()
+    for k in range(80):
+        handle = handle + rng.normal(size=3) * (0.03 if k % 3 == 0 else 0.002) + drift
+        for strip in (compiled, reference):
+            strip.step(handle, handle.mean(0), 0.0049)
+        assert compiled.last_iterations == reference.last_iterations
+        assert compiled.last_passes == reference.last_passes
+        solves.add(compiled.last_iterations)
+        np.testing.assert_array_equal(compiled.positions, reference.positions)
+        np.testing.assert_array_equal(compiled.handle_wrench, reference.handle_wrench)
+        np.testing.assert_array_equal(compiled.handle_stiffness, reference.handle_stiffness)
+        np.testing.assert_array_equal(compiled._handle_response, reference._handle_response)
+        motion = np.concatenate([rng.normal(size=3) * 1e-3, rng.normal(size=3) * 1e-2])
+        for strip in (compiled, reference):
+            strip.predict(motion)
+            strip.break_hooks()
+    assert not compiled.attached[: 3 * params.rows].any()  # the pulls did peel
+    assert {n % 2 for n in solves} == {0, 1}  # steps ended in each of the loop's two position buffers
+    assert max(solves) >= 4
+
+
 def _net_force(timestep) -> float:
     tactile = timestep.observation[spec.TACTILE]
     return float(np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1).max())

@@ -105,6 +105,7 @@ class Strip:
         self._line_search_steps = 8
         self._line_search_above = 0.002  # m: steps whose largest node move is below this skip it
         self._band = np.zeros((self._n, self._kd + 1))  # scratch for the banded matrix and its factor
+        self._scratch_positions = np.zeros((self.num_nodes, 3))  # the Newton loop's second buffer
         self.set_rest(anchors, normals, surface_points, handle_points)
 
     # ----------------------------------------------------------------------------------------------
@@ -137,21 +138,33 @@ class Strip:
     # ----------------------------------------------------------------------------------------------
     def step(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> None:
         """Advances the strip by ``dt`` with the handle's attachment points held at ``handle_points``:
-        up to ``newton_iterations`` linearised solves (:meth:`solve_once`, each from where the last
+        up to ``newton_iterations`` linearised solves (:meth:`solve_once`'s, each from where the last
         one ended), until the force on the handle changes by less than ``wrench_tolerance``.
-        :attr:`last_iterations` says how many it took."""
+        :attr:`last_iterations` says how many it took.
+
+        One compiled call (``strip_kernels.strip_newton``): the same arithmetic as calling
+        :meth:`solve_once` in that loop, without its Python calls, and only the last solve condenses
+        the handle's coupling. If a solve diverges, the positions become NaN (the coupling is left as
+        the last strip step's; the physics flags the episode as diverged and zeroes it)."""
         handle_points = np.ascontiguousarray(handle_points, float)
         handle_centre = np.ascontiguousarray(handle_centre, float)
         self._update_fold(handle_points)
-        previous = None
-        for iteration in range(1, self.params.newton_iterations + 1):
-            if not self.solve_once(handle_points, handle_centre, dt):
-                break
-            force = self.handle_wrench[:3]
-            if previous is not None and np.abs(force - previous).max() <= self.params.wrench_tolerance:
-                break
-            previous = force.copy()
-        self.last_iterations = iteration
+        p = self.params
+        positions = np.empty_like(self.positions)
+        stiffness, wrench = np.empty((6, 6)), np.empty(6)
+        passes, solves = kernels.strip_newton(
+            self.positions, p.window_columns, dt, self._link_a, self._link_b, self.rest_lengths, self.handle_nodes,
+            handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.damage, self.anchors,
+            self.surface_points, self.normals, self.fold, p.link_stiffness, p.hook_stiffness,
+            self._hook_shear_stiffness, p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance,
+            self._max_node_step, self._line_search_above, self._line_search_steps, p.newton_iterations,
+            p.wrench_tolerance, positions, self._handle_response, stiffness, wrench, self._band,
+            self._scratch_positions)
+        self.last_iterations = solves
+        if passes == kernels.SINGULAR:
+            self.positions = np.full_like(self.positions, np.nan)
+            return
+        self._accept(positions, passes, handle_points, handle_centre, stiffness, wrench)
 
     def solve_once(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> bool:
         """One linearly implicit Euler step of the strip; False if it diverged (see below).
@@ -188,13 +201,16 @@ class Strip:
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
             return False
+        self._accept(positions, passes, handle_points, handle_centre, stiffness, wrench)
+        return True
+
+    def _accept(self, positions, passes, handle_points, handle_centre, stiffness, wrench) -> None:
+        """Takes a solve's result as the strip's state and its handle coupling."""
         self.positions = positions
         self.last_passes = passes
-        rho = handle_points - handle_centre
-        self._handle_lever = float(np.sqrt(np.einsum("ij,ij->i", rho, rho).max()))
+        self._handle_lever = kernels.handle_lever(handle_points, handle_centre)
         self.handle_stiffness = stiffness
         self.handle_wrench = wrench
-        return True
 
     def step_energy(self, x: np.ndarray, start: np.ndarray, handle_points: np.ndarray, dt: float) -> float:
         """Energy whose minimiser is the backward Euler step from ``start``: springs, hooks,

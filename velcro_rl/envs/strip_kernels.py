@@ -210,29 +210,20 @@ def solved_dofs(attached, rows, window_columns):
 
 
 @njit(**_JIT)
-def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
-               attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight,
-               drag, slack_tolerance, max_node_step, line_search_above, line_search_steps,
-               out_positions, out_response, out_stiffness, out_wrench, band):
-    """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
-
-    Solves the leading dofs (see :func:`solved_dofs`; the rest stay put), writes the new node positions, the handle's
-    condensed coupling (``out_stiffness`` [6, 6], ``out_wrench`` [6], ``out_response`` [3N, 6], the
-    nodes' linear response to each of the 6 handle motions) and returns the number of active-set
-    passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
-    ([3N, kd + 1] with ``kd = 3 * rows + 2``, ``rows = handle_nodes.size``), and ``out_positions``
-    must not be ``x`` (it is overwritten while ``x`` is still read). ``fold`` [N, 3] is, at a front
-    node, the unit tangent toward the attached part (zero elsewhere): a front pushed that way, by a flap
-    folded back over the attached part, opens its hooks with ``hook_k`` instead of shearing them (the
-    sign of that push is taken at ``x``). The physics is documented in
-    :class:`velcro_rl.envs.strip.Strip`.
-    """
+def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage,
+                      anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
+                      slack_tolerance, max_node_step, line_search_above, line_search_steps, out_positions, band,
+                      h_tension, h_unit, h_length, h_factored):
+    """The positions part of :func:`strip_step`: one linearised solve for the leading ``n`` dofs,
+    with its active set, trust region and line search. Leaves ``band`` holding the factor of the
+    last pass and the handle links' state at ``x`` in ``h_tension`` / ``h_unit`` / ``h_length``
+    (``h_factored``: those counted taut in that factor), which :func:`_condense_handle` needs.
+    Returns the number of active-set passes, or SINGULAR."""
     nodes = x.shape[0]
     ndof = 3 * nodes
     kd = band.shape[1] - 1
     links = link_a.size
     rows = handle_nodes.size
-    n = solved_dofs(attached, rows, window_columns)
     drag_over_dt = drag / dt
 
     # Forces at x: links and handle links (tension-only: fabric buckles), hooks, surface penalty, gravity.
@@ -248,9 +239,6 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         for c in range(3):
             force[3 * a + c] += t * unit[s, c]
             force[3 * b + c] -= t * unit[s, c]
-    h_tension = np.empty(rows)
-    h_unit = np.empty((rows, 3))
-    h_length = np.empty(rows)
     for r in range(rows):
         i = handle_nodes[r]
         t, ux, uy, uz, ln = _spring(x[i, 0] - handle_points[r, 0], x[i, 1] - handle_points[r, 1],
@@ -294,7 +282,6 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
     delta = np.empty(ndof)
     positions = out_positions
     passes = 0
-    h_factored = h_active.copy()  # the handle links counted taut in the last factorisation
     for _ in range(4):
         passes += 1
         h_factored[:] = h_active
@@ -383,11 +370,19 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         positions[:] = x
         for j in range(n):
             positions[j // 3, j % 3] += scale * delta[j]
+    return passes
 
+
+@njit(**_JIT)
+def _condense_handle(band, n, handle_nodes, handle_points, handle_centre, h_tension, h_unit, h_length, h_factored,
+                     link_k, out_response, out_stiffness):
+    """The handle's condensed coupling (``out_stiffness`` [6, 6], ``out_response`` [3N, 6]) from the
+    factor that :func:`_linearised_solve` left in ``band``."""
     # Condensed coupling of the handle. G_r = [I, -skew(rho_r)] maps a rigid handle motion
     # (translation, rotation vector about handle_centre) to the motion of attachment point r;
     # K_r is the handle link's stiffness block. Eliminating the strip's dofs from the step's system
     # leaves a 6x6 stiffness: sum_r G_r^T K_r G_r - C^T A^-1 C, with C = -K_r G_r at node r's dofs.
+    rows = handle_nodes.size
     coupling = out_response  # [3N, 6]: C, then A^-1 C, then the node response -A^-1 C
     coupling[:] = 0.0
     stiffness = np.zeros((6, 6))
@@ -435,7 +430,11 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         for j in range(6):
             out_stiffness[i, j] = 0.5 * (stiffness[i, j] + stiffness[j, i])
 
-    # Wrench on the handle (about handle_centre) from its links at the new positions.
+
+@njit(**_JIT)
+def _handle_wrench(positions, handle_nodes, handle_points, handle_centre, handle_rest, link_k, out_wrench):
+    """Wrench on the handle (force, torque about ``handle_centre``) from its links at ``positions``."""
+    rows = handle_nodes.size
     out_wrench[:] = 0.0
     for r in range(rows):
         i = handle_nodes[r]
@@ -450,7 +449,103 @@ def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle
         out_wrench[3] += ry * fz - rz * fy
         out_wrench[4] += rz * fx - rx * fz
         out_wrench[5] += rx * fy - ry * fx
+
+
+@njit(**_JIT)
+def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
+               attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight,
+               drag, slack_tolerance, max_node_step, line_search_above, line_search_steps,
+               out_positions, out_response, out_stiffness, out_wrench, band):
+    """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
+
+    Solves the leading dofs (see :func:`solved_dofs`; the rest stay put), writes the new node positions, the handle's
+    condensed coupling (``out_stiffness`` [6, 6], ``out_wrench`` [6], ``out_response`` [3N, 6], the
+    nodes' linear response to each of the 6 handle motions) and returns the number of active-set
+    passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
+    ([3N, kd + 1] with ``kd = 3 * rows + 2``, ``rows = handle_nodes.size``), and ``out_positions``
+    must not be ``x`` (it is overwritten while ``x`` is still read). ``fold`` [N, 3] is, at a front
+    node, the unit tangent toward the attached part (zero elsewhere): a front pushed that way, by a flap
+    folded back over the attached part, opens its hooks with ``hook_k`` instead of shearing them (the
+    sign of that push is taken at ``x``). The physics is documented in
+    :class:`velcro_rl.envs.strip.Strip`.
+    """
+    rows = handle_nodes.size
+    n = solved_dofs(attached, rows, window_columns)
+    h_tension, h_unit, h_length = np.empty(rows), np.empty((rows, 3)), np.empty(rows)
+    h_factored = np.empty(rows, np.bool_)
+    passes = _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached,
+                               damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
+                               weight, drag, slack_tolerance, max_node_step, line_search_above, line_search_steps,
+                               out_positions, band, h_tension, h_unit, h_length, h_factored)
+    if passes == SINGULAR:
+        return SINGULAR
+    _condense_handle(band, n, handle_nodes, handle_points, handle_centre, h_tension, h_unit, h_length, h_factored,
+                     link_k, out_response, out_stiffness)
+    _handle_wrench(out_positions, handle_nodes, handle_points, handle_centre, handle_rest, link_k, out_wrench)
     return passes
+
+
+@njit(**_JIT)
+def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
+                 attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
+                 weight, drag, slack_tolerance, max_node_step, line_search_above, line_search_steps, iterations,
+                 wrench_tolerance, out_positions, out_response, out_stiffness, out_wrench, band, scratch):
+    """A whole strip step: up to ``iterations`` linearised solves (:func:`strip_step`'s), each from
+    where the last one ended, until the force on the handle changes by at most ``wrench_tolerance``
+    between two. The same arithmetic as calling :func:`strip_step` in that loop, but only the last
+    solve condenses the handle's coupling (the others' would be overwritten unread) and the loop
+    costs no Python calls.
+
+    ``scratch`` is a second positions buffer (like ``out_positions``, neither may be ``x``).
+    Returns ``(passes, solves)``: the last solve's active-set passes, or SINGULAR if a solve's matrix
+    was not positive definite (then ``out_positions`` is undefined and the coupling outputs are left
+    as they were), and how many solves ran.
+    """
+    rows = handle_nodes.size
+    n = solved_dofs(attached, rows, window_columns)
+    h_tension, h_unit, h_length = np.empty(rows), np.empty((rows, 3)), np.empty(rows)
+    h_factored = np.empty(rows, np.bool_)
+    wrench = np.empty(6)
+    previous = np.empty(3)
+    source = x
+    target = out_positions
+    for solve in range(1, iterations + 1):
+        passes = _linearised_solve(source, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
+                                   attached, damage, anchors, surface_points, normals, fold, link_k, hook_k,
+                                   hook_shear_k, surface_k, weight, drag, slack_tolerance, max_node_step,
+                                   line_search_above, line_search_steps, target, band, h_tension, h_unit, h_length,
+                                   h_factored)
+        if passes == SINGULAR:
+            return SINGULAR, solve
+        _handle_wrench(target, handle_nodes, handle_points, handle_centre, handle_rest, link_k, wrench)
+        settled = solve > 1
+        for c in range(3):
+            if not abs(wrench[c] - previous[c]) <= wrench_tolerance:  # NaN counts as a change
+                settled = False
+        if settled or solve == iterations:
+            _condense_handle(band, n, handle_nodes, handle_points, handle_centre, h_tension, h_unit, h_length,
+                             h_factored, link_k, out_response, out_stiffness)
+            out_wrench[:] = wrench
+            if solve % 2 == 0:  # the last solve wrote into scratch
+                out_positions[:] = target
+            return passes, solve
+        previous[:] = wrench[:3]
+        # Solves alternate between the two buffers: odd ones write out_positions, even ones scratch.
+        source = target
+        target = scratch if solve % 2 == 1 else out_positions
+    return 0, 0  # not reached: iterations >= 1 returns above (0, 0 only if iterations < 1)
+
+
+@njit(**_JIT)
+def handle_lever(handle_points, handle_centre):
+    """Distance from ``handle_centre`` to the farthest of the handle's attachment points."""
+    largest = 0.0
+    for r in range(handle_points.shape[0]):
+        d2 = 0.0
+        for c in range(3):
+            d2 += (handle_points[r, c] - handle_centre[c]) ** 2
+        largest = max(largest, d2)
+    return math.sqrt(largest)
 
 
 @njit(**_JIT)
