@@ -69,6 +69,30 @@ def test_sim_speed_quick_times_whole_episodes(policy):
     assert case["episode_measured_max_s"] >= case["episode_measured_s"] > case["reset_s"]
 
 
+@pytest.mark.timeout(660)
+@pytest.mark.skipif(not (REPO / ".git").exists(), reason="needs the project's git checkout")
+def test_speed_side_by_side_runs_both_trees_and_cleans_up(tmp_path):
+    """The side-by-side benchmark times sim_speed in a temporary worktree of the base revision and in
+    this tree, alternating, keeps each run's output and removes the worktree afterwards."""
+    def worktrees():
+        out = subprocess.run(["git", "worktree", "list", "--porcelain"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout
+        return {line.split(" ", 1)[1] for line in out.splitlines() if line.startswith("worktree ")}
+
+    before = worktrees()
+    result = _run("speed_side_by_side.py", "--base", "HEAD", "--runs", "1", "--policy", "random",
+                  "--out-dir", str(tmp_path), "--prefix", "t", timeout=600)
+    assert result["benchmark"] == "speed_side_by_side" and result["runs"] == 1
+    assert result["base_commit"] == result["head_commit"]
+    for label in ("base", "head"):
+        assert len(result["per_run_action_ms"][label]) == 1
+        assert result["per_run_action_ms"][label][0]["case1"] > 0
+        assert (tmp_path / f"t_{label}_1.txt").read_text().count("== case 1") == 1
+    case = result["cases"]["case1"]
+    assert case["ratio"] == pytest.approx(case["head_ms"] / case["base_ms"])
+    assert worktrees() == before  # the base tree is gone
+
+
 @pytest.mark.timeout(300)
 def test_peel_test_quick(tmp_path):
     result = _run("peel_test.py", "--out", str(tmp_path))
