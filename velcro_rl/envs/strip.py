@@ -149,16 +149,11 @@ class Strip:
         handle_points = np.ascontiguousarray(handle_points, float)
         handle_centre = np.ascontiguousarray(handle_centre, float)
         self._update_fold(handle_points)
-        p = self.params
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
         passes, solves = kernels.strip_newton(
-            self.positions, p.window_columns, dt, self._link_a, self._link_b, self.rest_lengths, self.handle_nodes,
-            handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.damage, self.anchors,
-            self.surface_points, self.normals, self.fold, p.link_stiffness, p.hook_stiffness,
-            self._hook_shear_stiffness, p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance,
-            self._max_node_step, self._line_search_above, self._line_search_steps, p.newton_iterations,
-            p.wrench_tolerance, positions, self._handle_response, stiffness, wrench, self._band,
+            *self._solve_inputs(handle_points, handle_centre, dt), self.params.newton_iterations,
+            self.params.wrench_tolerance, positions, self._handle_response, stiffness, wrench, self._band,
             self._scratch_positions)
         self.last_iterations = solves
         if passes == kernels.SINGULAR:
@@ -187,22 +182,25 @@ class Strip:
         If the step's matrix is not positive definite (a non-finite state), the positions become NaN
         and the coupling is left as it was: the physics flags the episode as diverged.
         """
-        p = self.params
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
-        passes = kernels.strip_step(
-            self.positions, self.params.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
-            self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.damage,
-            self.anchors,
-            self.surface_points, self.normals, self.fold, p.link_stiffness, p.hook_stiffness, self._hook_shear_stiffness,
-            p.surface_stiffness, p.node_mass * p.gravity, p.drag, self._slack_tolerance, self._max_node_step,
-            self._line_search_above, self._line_search_steps, positions, self._handle_response, stiffness, wrench,
-            self._band)
+        passes = kernels.strip_step(*self._solve_inputs(handle_points, handle_centre, dt), positions,
+                                    self._handle_response, stiffness, wrench, self._band)
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
             return False
         self._accept(positions, passes, handle_points, handle_centre, stiffness, wrench)
         return True
+
+    def _solve_inputs(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> tuple:
+        """The leading arguments of the compiled solves (``strip_step``, ``strip_newton``): the state,
+        the handle's points and the physical and numerical parameters, in their order."""
+        p = self.params
+        return (self.positions, p.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,
+                self.handle_nodes, handle_points, handle_centre, self.handle_rest_lengths, self.attached, self.damage,
+                self.anchors, self.surface_points, self.normals, self.fold, p.link_stiffness, p.hook_stiffness,
+                self._hook_shear_stiffness, p.surface_stiffness, p.node_mass * p.gravity, p.drag,
+                self._slack_tolerance, self._max_node_step, self._line_search_above, self._line_search_steps)
 
     def _accept(self, positions, passes, handle_points, handle_centre, stiffness, wrench) -> None:
         """Takes a solve's result as the strip's state and its handle coupling."""
