@@ -445,6 +445,17 @@ def test_compiled_newton_loop_is_the_solve_once_loop(fold):
     assert max(solves) >= 4
 
 
+def test_strip_params_need_at_least_one_solve_per_step():
+    """A strip step with no linearised solve would leave the strip unsolved (and the compiled loop
+    would report it as a divergence): the parameter is refused up front, by name."""
+    from velcro_rl.envs.strip import StripParams
+
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="newton_iterations"):
+            StripParams(newton_iterations=bad)
+    assert StripParams(newton_iterations=1).newton_iterations == 1
+
+
 def _net_force(timestep) -> float:
     tactile = timestep.observation[spec.TACTILE]
     return float(np.linalg.norm(tactile[:, 0:3] + tactile[:, 6:9], axis=1).max())

@@ -72,6 +72,11 @@ class StripParams:
     anchors (a hook's load decays over ~sqrt(link_stiffness / hook_stiffness) columns, 3.5 by
     default, so 12 columns leave their displacement well under 1 %). 0 solves every column."""
 
+    def __post_init__(self):
+        if not (isinstance(self.newton_iterations, int) and self.newton_iterations >= 1):
+            raise ValueError(f"StripParams.newton_iterations must be an integer of at least 1 (linearised solves "
+                             f"per strip step), got {self.newton_iterations!r}")
+
 
 class Strip:
     """State and integrator of one strip.
