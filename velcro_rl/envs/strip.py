@@ -189,8 +189,8 @@ class Strip:
         """
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
-        passes = kernels.strip_step(*self._solve_inputs(handle_points, handle_centre, dt), positions,
-                                    self._handle_response, stiffness, wrench, self._band)
+        passes, _ = kernels.strip_newton(*self._solve_inputs(handle_points, handle_centre, dt), 1, 0.0, positions,
+                                         self._handle_response, stiffness, wrench, self._band, self._scratch_positions)
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
             return False
@@ -198,7 +198,7 @@ class Strip:
         return True
 
     def _solve_inputs(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> tuple:
-        """The leading arguments of the compiled solves (``strip_step``, ``strip_newton``): the state,
+        """The leading arguments of the compiled step (``strip_newton``): the state,
         the handle's points and the physical and numerical parameters, in their order."""
         p = self.params
         return (self.positions, p.window_columns, dt, self._link_a, self._link_b, self.rest_lengths,

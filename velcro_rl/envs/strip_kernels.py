@@ -31,7 +31,7 @@ _ALGEBRA = dict(_JIT, fastmath={"reassoc", "contract"})
 TAUT_TENSION = 1e-8
 
 SINGULAR = 0
-"""strip_step's result when the step's matrix was not positive definite (a non-finite state): the
+"""strip_newton's result when the step's matrix was not positive definite (a non-finite state): the
 caller flags divergence. Otherwise it returns how many active-set passes the step took (1-4)."""
 
 
@@ -186,7 +186,7 @@ def step_energy(x, start, drag_over_dt, link_a, link_b, rest, handle_nodes, hand
             e += 0.5 * drag_over_dt * (x[i, c] - start[i, c]) ** 2
         if attached[i]:  # hooks: hook_shear_k in every direction, hook_k along the normal
             e += 0.5 * intact * (hook_k - hook_shear_k) * stretch_normal * stretch_normal
-            if folded > 0.0:  # and along a front's fold (see strip_step)
+            if folded > 0.0:  # and along a front's fold (see strip_newton)
                 e += 0.5 * intact * (hook_k - hook_shear_k) * folded * folded
         if depth < 0.0:
             e += 0.5 * surface_k * depth * depth
@@ -214,7 +214,7 @@ def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_point
                       anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
                       slack_tolerance, max_node_step, line_search_above, line_search_steps, out_positions, band,
                       h_tension, h_unit, h_length, h_factored):
-    """The positions part of :func:`strip_step`: one linearised solve for the leading ``n`` dofs,
+    """One linearised solve of :func:`strip_newton` for the leading ``n`` dofs,
     with its active set, trust region and line search. Leaves ``band`` holding the factor of the
     last pass and the handle links' state at ``x`` in ``h_tension`` / ``h_unit`` / ``h_length``
     (``h_factored``: those counted taut in that factor), which :func:`_condense_handle` needs.
@@ -452,51 +452,26 @@ def _handle_wrench(positions, handle_nodes, handle_points, handle_centre, handle
 
 
 @njit(**_JIT)
-def strip_step(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
-               attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight,
-               drag, slack_tolerance, max_node_step, line_search_above, line_search_steps,
-               out_positions, out_response, out_stiffness, out_wrench, band):
-    """One linearly implicit Euler step of the strip with the handle's points held at ``handle_points``.
-
-    Solves the leading dofs (see :func:`solved_dofs`; the rest stay put), writes the new node positions, the handle's
-    condensed coupling (``out_stiffness`` [6, 6], ``out_wrench`` [6], ``out_response`` [3N, 6], the
-    nodes' linear response to each of the 6 handle motions) and returns the number of active-set
-    passes, or SINGULAR if the matrix lost positive definiteness. ``band`` is scratch
-    ([3N, kd + 1] with ``kd = 3 * rows + 2``, ``rows = handle_nodes.size``), and ``out_positions``
-    must not be ``x`` (it is overwritten while ``x`` is still read). ``fold`` [N, 3] is, at a front
-    node, the unit tangent toward the attached part (zero elsewhere): a front pushed that way, by a flap
-    folded back over the attached part, opens its hooks with ``hook_k`` instead of shearing them (the
-    sign of that push is taken at ``x``). The physics is documented in
-    :class:`velcro_rl.envs.strip.Strip`.
-    """
-    rows = handle_nodes.size
-    n = solved_dofs(attached, rows, window_columns)
-    h_tension, h_unit, h_length = np.empty(rows), np.empty((rows, 3)), np.empty(rows)
-    h_factored = np.empty(rows, np.bool_)
-    passes = _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached,
-                               damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
-                               weight, drag, slack_tolerance, max_node_step, line_search_above, line_search_steps,
-                               out_positions, band, h_tension, h_unit, h_length, h_factored)
-    if passes == SINGULAR:
-        return SINGULAR
-    _condense_handle(band, n, handle_nodes, handle_points, handle_centre, h_tension, h_unit, h_length, h_factored,
-                     link_k, out_response, out_stiffness)
-    _handle_wrench(out_positions, handle_nodes, handle_points, handle_centre, handle_rest, link_k, out_wrench)
-    return passes
-
-
-@njit(**_JIT)
 def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
                  attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
                  weight, drag, slack_tolerance, max_node_step, line_search_above, line_search_steps, iterations,
                  wrench_tolerance, out_positions, out_response, out_stiffness, out_wrench, band, scratch):
-    """A whole strip step: up to ``iterations`` linearised solves (:func:`strip_step`'s), each from
-    where the last one ended, until the force on the handle changes by at most ``wrench_tolerance``
-    between two. The same arithmetic as calling :func:`strip_step` in that loop, but only the last
-    solve condenses the handle's coupling (the others' would be overwritten unread) and the loop
-    costs no Python calls.
+    """One strip step: up to ``iterations`` linearly implicit Euler solves of the strip with the
+    handle's points held at ``handle_points``, each from where the last one ended, until the force on
+    the handle changes by at most ``wrench_tolerance`` between two (``iterations=1``: one solve).
 
-    ``scratch`` is a second positions buffer (like ``out_positions``, neither may be ``x``).
+    Each solve is :func:`_linearised_solve`'s: the leading dofs (see :func:`solved_dofs`; the rest
+    stay put), with its active set, trust region and line search. Only the last solve condenses the
+    handle's coupling (``out_stiffness`` [6, 6], ``out_response`` [3N, 6], the nodes' linear response
+    to each of the 6 handle motions): the earlier ones' would be overwritten unread. Writes the new
+    node positions and the handle's wrench (``out_wrench`` [6]). ``band`` is scratch ([3N, kd + 1]
+    with ``kd = 3 * rows + 2``, ``rows = handle_nodes.size``); ``scratch`` is a second positions
+    buffer, and neither it nor ``out_positions`` may be ``x``. ``fold`` [N, 3] is, at a front node,
+    the unit tangent toward the attached part (zero elsewhere): a front pushed that way, by a flap
+    folded back over the attached part, opens its hooks with ``hook_k`` instead of shearing them (the
+    sign of that push is taken at ``x``). The physics is documented in
+    :class:`velcro_rl.envs.strip.Strip`.
+
     Returns ``(passes, solves)``: the last solve's active-set passes, or SINGULAR if a solve's matrix
     was not positive definite (then ``out_positions`` is undefined and the coupling outputs are left
     as they were), and how many solves ran.
@@ -506,7 +481,7 @@ def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, hand
     h_tension, h_unit, h_length = np.empty(rows), np.empty((rows, 3)), np.empty(rows)
     h_factored = np.empty(rows, np.bool_)
     wrench = np.empty(6)
-    previous = np.empty(3)
+    previous = np.zeros(3)  # the last solve's force on the handle (read from the second on)
     source = x
     target = out_positions
     for solve in range(1, iterations + 1):
@@ -533,7 +508,7 @@ def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, hand
         # Solves alternate between the two buffers: odd ones write out_positions, even ones scratch.
         source = target
         target = scratch if solve % 2 == 1 else out_positions
-    return 0, 0  # not reached: iterations >= 1 returns above (0, 0 only if iterations < 1)
+    return SINGULAR, 0  # only for iterations < 1 (StripParams refuses it): no solve ran
 
 
 @njit(**_JIT)
@@ -599,7 +574,7 @@ def break_hooks(positions, anchors, normals, fold, attached, damage, normal_brea
     after another between ``lam = onset`` and ``lam = 1``: ``damage`` (the share gone, never
     decreasing) becomes ``(lam - onset) / (1 - onset)``, and at ``lam >= 1`` the node is detached.
     ``onset >= 1`` is the all-at-once snap. At a front node (``fold`` [N, 3] nonzero, see
-    :func:`strip_step`) a displacement toward the attached part counts as opening, against
+    :func:`strip_newton`) a displacement toward the attached part counts as opening, against
     ``normal_break``.
     """
     count = 0
