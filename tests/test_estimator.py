@@ -7,11 +7,12 @@ import json
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from velcro_rl.baselines import estimator_data as data_lib
 from velcro_rl.baselines.estimator import BoundaryEstimator, FEATURES, load_estimator
 from velcro_rl.baselines.tactile_greedy import TactileGreedy
-from velcro_rl.baselines.train_estimator import FitConfig, fit_estimator
+from velcro_rl.baselines.train_estimator import EstimatorAppConfig, FitConfig, fit_estimator
 from velcro_rl.envs import Geometry, load, spec
 from velcro_rl.envs.geometry import rotation_matrix
 
@@ -67,6 +68,19 @@ def test_a_short_fit_lowers_the_loss(small_dataset):
     losses = [h["train_loss"] for h in info["history"]]
     assert losses[-1] < 0.7 * losses[0], losses
     assert info["history"][-1]["held_out_position_cm_median"] > 0
+    assert {h["lr"] for h in info["history"]} == {3e-3}  # tactile's default schedule: constant
+
+
+def test_cosine_schedule_falls_from_the_rate_to_a_hundredth_and_is_the_fit_s(small_dataset):
+    train, held_out = data_lib.split(small_dataset, 0.34, seed=0)
+    _, info = fit_estimator(train, held_out, FitConfig(epochs=5, batch_size=2, lr=3e-3, lr_schedule="cosine"))
+    rates = [h["lr"] for h in info["history"]]
+    assert rates[0] == pytest.approx(3e-3) and rates[-1] == pytest.approx(3e-5)
+    assert all(a > b for a, b in zip(rates, rates[1:])), rates
+    assert rates[2] == pytest.approx(0.5 * (3e-3 + 3e-5))  # half way down the cosine
+    typo = OmegaConf.merge(OmegaConf.structured(EstimatorAppConfig), {"fit": {"lr_schedule": "cosin"}})
+    with pytest.raises(ValueError, match="lr_schedule must be one of"):
+        OmegaConf.to_object(typo)
 
 
 def test_tactile_greedy_acts_without_the_privileged_observations(tmp_path):

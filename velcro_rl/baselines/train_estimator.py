@@ -20,6 +20,7 @@ runs it. It needs torchvision (the ``vision`` extra, which ``scripts/run.sh`` in
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from velcro_rl.baselines.estimator import BoundaryEstimator, boundary_errors, bo
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 KINDS = ("tactile", "vision")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -60,16 +62,25 @@ class DataConfig:
 class FitConfig:
     """Supervised fit: Adam (tactile: whole episodes as sequences; vision: single frames),
     ``held_out`` share of the episodes kept for the errors; ``epochs`` None = 40 (tactile) or 15
-    (vision); ``threads`` torch's CPU threads for the fit."""
+    (vision); ``lr_schedule`` ``constant`` or ``cosine`` (the rate falls from ``lr`` along half a
+    cosine, epoch by epoch, to 1 % of it in the last epoch), None = constant (tactile) or cosine
+    (vision: at a constant rate its held-out error swings by a factor 2 from epoch to epoch);
+    ``threads`` torch's CPU threads for the fit."""
 
     epochs: Optional[int] = None
     batch_size: int = 32
     lr: float = 1e-3
+    lr_schedule: Optional[str] = None
     hidden: int = 128
     held_out: float = 0.1
     seed: int = 0
     max_grad_norm: float = 5.0
     threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule is not None and self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"fit.lr_schedule must be one of {LR_SCHEDULES} (or null: the kind's default), "
+                             f"got {self.lr_schedule!r}")
 
 
 @dataclass
@@ -86,10 +97,25 @@ class EstimatorAppConfig:
 
 ConfigStore.instance().store(name="estimator_schema", node=EstimatorAppConfig)
 DEFAULT_EPOCHS = {"tactile": 40, "vision": 15}
+DEFAULT_LR_SCHEDULE = {"tactile": "constant", "vision": "cosine"}
+
+
+def _epoch_count(cfg: FitConfig, kind: str) -> int:
+    return int(cfg.epochs if cfg.epochs is not None else DEFAULT_EPOCHS[kind])
+
+
+def _learning_rate(cfg: FitConfig, kind: str, epoch: int) -> float:
+    """The rate of 0-based ``epoch`` under ``cfg.lr_schedule`` (see :class:`FitConfig`)."""
+    schedule = cfg.lr_schedule if cfg.lr_schedule is not None else DEFAULT_LR_SCHEDULE[kind]
+    if schedule == "constant":
+        return float(cfg.lr)
+    last = max(1, _epoch_count(cfg, kind) - 1)
+    floor = 0.01
+    return float(cfg.lr) * (floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * min(epoch, last) / last)))
 
 
 def _epochs(cfg: FitConfig, progress: bool, kind: str):
-    epochs = range(int(cfg.epochs if cfg.epochs is not None else DEFAULT_EPOCHS[kind]))
+    epochs = range(_epoch_count(cfg, kind))
     if progress:
         from tqdm.auto import tqdm
 
@@ -154,11 +180,14 @@ def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, 
     """Adam over shuffled batches of the ``n`` training items: ``batch_loss(indices)`` (None skips a
     batch), ``held_out_errors()`` after each epoch (None: no held-out data). Returns the model (eval
     mode) and ``{"history": [per-epoch rows], "held_out_errors": the final model's}``."""
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = torch.optim.Adam(model.parameters(), lr=_learning_rate(cfg, kind, 0))
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
     epochs = _epochs(cfg, progress, kind)
     for epoch in epochs:
+        lr = _learning_rate(cfg, kind, epoch)
+        for group in opt.param_groups:
+            group["lr"] = lr
         model.train()
         order = torch.randperm(n, generator=gen)
         total, batches = 0.0, 0
@@ -171,7 +200,7 @@ def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, 
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
             opt.step()
             total, batches = total + loss.item(), batches + 1
-        row = {"epoch": epoch + 1, "train_loss": total / max(1, batches)}
+        row = {"epoch": epoch + 1, "lr": lr, "train_loss": total / max(1, batches)}
         if held_out_errors is not None:
             model.eval()
             row.update({f"held_out_{k}": v for k, v in held_out_errors().items()})
