@@ -149,3 +149,25 @@ def test_the_shipped_vision_estimator_loads_and_says_how_it_was_made():
     policy = VisionGreedy()  # the default file
     ts = load("case1", seed=0, max_actions=3, camera_size=policy.camera_size).reset()
     assert 0 <= policy(ts) < spec.NUM_ACTIONS
+
+
+def test_camera_view_projects_the_flat_strip_onto_its_own_depth_and_hides_what_lies_beneath():
+    """The occlusion test's projection against the real depth buffer: on a level strip, points of the
+    attached part land on pixels whose depth is their own (seen), a point 20 cm under the table is
+    behind it (hidden), and a point far to the side is outside the frame."""
+    from velcro_rl.baselines.occlusion import CameraView
+
+    env = load("case1", seed=0, privileged=True)
+    ts = env.reset()
+    camera = CameraView.of(env.physics, spec.CAMERA)
+    depth = env.physics.rgbd(96)[3]
+    point = np.asarray(ts.observation[spec.BOUNDARY_POINT])
+    along = np.asarray(ts.observation[spec.BOUNDARY_DIRECTION])
+    normal = np.asarray(ts.observation[spec.BOUNDARY_NORMAL])
+    for distance in (0.2, 0.35, 0.5):  # on the attached part, clear of the gripper at the strip's end
+        p = point + distance * along
+        column, row, z = camera.project(p, 96)
+        assert abs(float(depth[int(row), int(column)]) - z) < 0.02, (distance, depth[int(row), int(column)], z)
+        assert camera.boundary_visible(depth, p) is True
+    assert camera.boundary_visible(depth, point + 0.35 * along - 0.2 * normal) is False
+    assert camera.boundary_visible(depth, point + np.array([5.0, 0.0, 0.0])) is None

@@ -67,6 +67,7 @@ def _qnet_chunk(payload: dict) -> list[dict]:
 
 def _baseline_chunk(payload: dict) -> list[dict]:
     """Worker body for a scripted baseline."""
+    torch.set_num_threads(1)  # the estimators' networks: one thread per worker on shared cores
     from velcro_rl.factories import resolve_loader
     from velcro_rl.rollouts import run_baseline_episodes
 

@@ -20,6 +20,7 @@ runs it. It needs torchvision (the ``vision`` extra, which ``scripts/run.sh`` in
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from omegaconf import DictConfig, OmegaConf
 from velcro_rl.baselines import estimator_data as data_lib
 from velcro_rl.baselines.estimator import BoundaryEstimator, boundary_errors, boundary_loss, prediction_errors
 
+log = logging.getLogger("velcro_rl.train_estimator")
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 KINDS = ("tactile", "vision")
 LR_SCHEDULES = ("constant", "cosine")
@@ -123,14 +125,21 @@ def _epochs(cfg: FitConfig, progress: bool, kind: str):
     return epochs
 
 
+def _held_out_text(row: dict) -> str:
+    if "held_out_position_cm_median" not in row:
+        return ""
+    return (f", held-out medians: position {row['held_out_position_cm_median']:.2f} cm, normal "
+            f"{row['held_out_normal_deg_median']:.1f} deg, direction {row['held_out_direction_deg_median']:.1f} deg")
+
+
 def _show(epochs, row: dict) -> None:
     if hasattr(epochs, "set_postfix"):
         epochs.set_postfix(loss=f"{row['train_loss']:.3g}",
                            pos_cm=f"{row.get('held_out_position_cm_median', float('nan')):.2f}")
 
 
-def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig, progress: bool = False,
-                  log=print) -> tuple[BoundaryEstimator, dict]:
+def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig,
+                  progress: bool = False) -> tuple[BoundaryEstimator, dict]:
     """Fit a :class:`BoundaryEstimator` on ``train`` (split layout of
     :func:`~velcro_rl.baselines.estimator_data.split`); returns it and the loss history with the
     held-out errors."""
@@ -206,6 +215,7 @@ def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, 
             row.update({f"held_out_{k}": v for k, v in held_out_errors().items()})
         history.append(row)
         _show(epochs, row)
+        log.info("epoch %d: lr %.3g, train loss %.4g%s", row["epoch"], lr, row["train_loss"], _held_out_text(row))
     model.eval()
     if history and held_out_errors is not None:  # the last epoch's errors are the final model's
         errors = {k[len("held_out_"):]: v for k, v in history[-1].items() if k.startswith("held_out_")}
