@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,6 +130,7 @@ def test_app_trains_a_vision_estimator_and_evaluate_runs_vision_greedy_on_it(tmp
     assert summary["images"] == summary["train_images"] + summary["held_out_images"] > 0
     model, meta = load_vision_estimator(run_dir / "estimator.pt")
     assert "kind=vision" in meta["command"] and model.image_size == 32
+    _errors_benchmark_reads_the_fit_s_held_out_images(run_dir, summary, tmp_path)
     result = tmp_path / "vg.json"
     out = run_python(["-m", "velcro_rl.evaluate", "agent=vision_greedy", f"checkpoint={run_dir / 'estimator.pt'}",
                 "case=2", "episodes=1", "+env.task_kwargs.max_actions=5", "progress=false", f"output={result}",
@@ -137,6 +139,29 @@ def test_app_trains_a_vision_estimator_and_evaluate_runs_vision_greedy_on_it(tmp
     report = json.loads(result.read_text())
     assert report["agent"] == "vision_greedy" and report["estimator"].endswith("estimator.pt")
     assert report["summary"]["episodes"] == 1 and 1 <= report["episodes"][0]["finish_time"] <= 5
+
+
+def _errors_benchmark_reads_the_fit_s_held_out_images(run_dir, summary, tmp_path):
+    """benchmarks/vision_estimator_errors.py on the app's own estimator and dataset: the same held-out
+    images, each binned by peeled extent and by what the camera sees; a dataset the estimator was not
+    fitted on is refused."""
+    script = str(Path(__file__).resolve().parents[1] / "benchmarks" / "vision_estimator_errors.py")
+    out_json = tmp_path / "errors.json"
+    out = run_python([script, "--estimator", str(run_dir / "estimator.pt"), "--dataset", str(run_dir / "dataset.pt"),
+                      "--out", str(out_json)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out_json.read_text())
+    assert report["held_out_images"] == summary["held_out_images"]
+    assert sum(row["images"] for row in report["by_peeled"].values()) == summary["held_out_images"]
+    assert sum(row["images"] for row in report["by_view"].values()) == summary["held_out_images"]
+    assert report["all"]["position_cm_median"] == pytest.approx(summary["held_out_errors"]["position_cm_median"],
+                                                               rel=0.05)
+    other = vision_data.load_image_dataset(run_dir / "dataset.pt")
+    other["config"]["seed"] += 1
+    vision_data.save_image_dataset(other, tmp_path / "other.pt")
+    out = run_python([script, "--estimator", str(run_dir / "estimator.pt"), "--dataset", str(tmp_path / "other.pt"),
+                      "--out", str(tmp_path / "no.json")])
+    assert out.returncode != 0 and "not the one this estimator was fitted on" in out.stderr
 
 
 def test_the_shipped_vision_estimator_loads_and_says_how_it_was_made():
