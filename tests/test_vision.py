@@ -196,3 +196,21 @@ def test_camera_view_projects_the_flat_strip_onto_its_own_depth_and_hides_what_l
         assert camera.boundary_visible(depth, p) is True
     assert camera.boundary_visible(depth, point + 0.35 * along - 0.2 * normal) is False
     assert camera.boundary_visible(depth, point + np.array([5.0, 0.0, 0.0])) is None
+
+
+@pytest.mark.timeout(300)
+def test_vision_greedy_view_scores_every_decision_of_the_episodes_it_runs(tmp_path):
+    """benchmarks/vision_greedy_view.py: one decision row per move of vision-greedy's own episode, each
+    frame seen, hidden or out of frame."""
+    estimator = VisionEstimator(image_size=32).save(tmp_path / "v.pt")
+    out_json = tmp_path / "view.json"
+    script = str(Path(__file__).resolve().parents[1] / "benchmarks" / "vision_greedy_view.py")
+    out = run_python([script, "--estimator", str(estimator), "--episodes", "1", "--cases", "2", "--workers", "1",
+                      "--out", str(out_json)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out_json.read_text())
+    case = report["cases"]["2"]
+    decisions = report["decisions"]["2"]
+    assert case["episodes"] == 1 and len(decisions) == sum(case["finish_times"]) == case["all"]["decisions"] > 0
+    assert case["seen"]["decisions"] + case["hidden"]["decisions"] + case["out_of_frame"] == len(decisions)
+    assert case["hidden_share"] == pytest.approx(case["hidden"]["decisions"] / len(decisions))
