@@ -35,6 +35,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, machine_info, save_and_emit, utc_now  # noqa: E402
 
 
+LAST_MOVES = 3
+"""Decisions before a lost hold that ``before_lost_hold`` scores (the moves that lost it)."""
+
+
 def _angle_deg(a, b) -> float:
     return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)), -1, 1))))
 
@@ -50,7 +54,7 @@ def run_case(payload: dict) -> dict:
 
     torch.set_num_threads(1)
     policy = VisionGreedy(payload["estimator"])
-    decisions, successes, finish_times = [], [], []
+    decisions, successes, lost_holds, finish_times = [], [], [], []
     for index, geometry in enumerate(test_set(payload["case"])[: payload["episodes"]]):
         env = load(geometry, seed=index, privileged=True, camera_size=policy.camera_size)
         ts = env.reset()
@@ -62,7 +66,7 @@ def run_case(payload: dict) -> dict:
             truth = [np.asarray(obs[k], np.float64) for k in spec.PRIVILEGED_KEYS]
             seen = camera.boundary_visible(np.asarray(obs[spec.RGBD])[3], truth[0], payload["tolerance"])
             decisions.append({
-                "seen": -1 if seen is None else int(seen),
+                "episode": index, "move": moves, "seen": -1 if seen is None else int(seen),
                 "position_cm": 100.0 * float(np.linalg.norm(estimate[spec.BOUNDARY_POINT] - truth[0])),
                 "normal_deg": _angle_deg(estimate[spec.BOUNDARY_NORMAL], truth[1]),
                 "direction_deg": _angle_deg(estimate[spec.BOUNDARY_DIRECTION], truth[2]),
@@ -71,8 +75,10 @@ def run_case(payload: dict) -> dict:
             moves += 1
         status = np.asarray(ts.observation[spec.STATUS], np.float64).reshape(-1)
         successes.append(bool(status[spec.STATUS_SUCCESS] > 0.5))
+        lost_holds.append(bool(status[spec.STATUS_LOST_HOLD] > 0.5))
         finish_times.append(moves)
-    return {"case": payload["case"], "decisions": decisions, "successes": successes, "finish_times": finish_times}
+    return {"case": payload["case"], "decisions": decisions, "successes": successes, "lost_holds": lost_holds,
+            "finish_times": finish_times}
 
 
 def summarise(rows: dict) -> dict:
@@ -86,10 +92,18 @@ def summarise(rows: dict) -> dict:
             out[f"{key}_median"] = float(np.median(values)) if mask.any() else None
         return out
 
+    # The last LAST_MOVES decisions of each episode that lost the hold: what the policy acted on then.
+    episode = np.array([d["episode"] for d in rows["decisions"]])
+    move = np.array([d["move"] for d in rows["decisions"]])
+    lost = np.array(rows["lost_holds"], bool)
+    ends = np.array(rows["finish_times"])
+    before_loss = lost[episode] & (move >= ends[episode] - LAST_MOVES)
     return {"episodes": len(rows["successes"]), "success": float(np.mean(rows["successes"])),
-            "finish_times": rows["finish_times"],
+            "lost_hold": float(np.mean(lost)), "finish_times": rows["finish_times"],
             "hidden_share": float(np.mean(seen == 0)), "all": medians(np.ones(len(seen), bool)),
-            "seen": medians(seen == 1), "hidden": medians(seen == 0), "out_of_frame": int(np.sum(seen == -1))}
+            "seen": medians(seen == 1), "hidden": medians(seen == 0), "out_of_frame": int(np.sum(seen == -1)),
+            "before_lost_hold": {**medians(before_loss),
+                                 "hidden_share": float(np.mean(seen[before_loss] == 0)) if before_loss.any() else None}}
 
 
 def main() -> None:
@@ -114,13 +128,16 @@ def main() -> None:
     cases = {str(r["case"]): summarise(r) for r in rows}
 
     print(f"{'case':<6}{'success':>9}{'hidden':>8}{'pos cm seen/hidden':>21}{'normal seen/hidden':>21}"
-          f"{'dir seen/hidden':>18}")
+          f"{'dir seen/hidden':>18}{'before a lost hold: hidden, pos, normal, dir':>46}")
     for case, s in cases.items():
         def pair(key):
             a, b = s["seen"][f"{key}_median"], s["hidden"][f"{key}_median"]
             return f"{'-' if a is None else f'{a:.1f}'} / {'-' if b is None else f'{b:.1f}'}"
+        b = s["before_lost_hold"]
+        tail = ("-" if not b["decisions"] else f"{100 * b['hidden_share']:.0f} %, {b['position_cm_median']:.1f} cm, "
+                f"{b['normal_deg_median']:.1f}, {b['direction_deg_median']:.1f} deg")
         print(f"{case:<6}{100 * s['success']:>8.0f}%{100 * s['hidden_share']:>7.0f}%{pair('position_cm'):>21}"
-              f"{pair('normal_deg'):>21}{pair('direction_deg'):>18}")
+              f"{pair('normal_deg'):>21}{pair('direction_deg'):>18}{tail:>46}")
     result = {"benchmark": "vision_greedy_view", "date_utc": utc_now(), "estimator": args.estimator,
               "episodes": args.episodes, "tolerance_m": tolerance, "cases": cases}
     save_and_emit(Path(args.out), result, machine=machine_info(),

@@ -214,3 +214,5 @@ def test_vision_greedy_view_scores_every_decision_of_the_episodes_it_runs(tmp_pa
     assert case["episodes"] == 1 and len(decisions) == sum(case["finish_times"]) == case["all"]["decisions"] > 0
     assert case["seen"]["decisions"] + case["hidden"]["decisions"] + case["out_of_frame"] == len(decisions)
     assert case["hidden_share"] == pytest.approx(case["hidden"]["decisions"] / len(decisions))
+    lost = case["lost_hold"] > 0  # an untrained estimator loses the hold within the episode or times out
+    assert case["before_lost_hold"]["decisions"] == (min(3, len(decisions)) if lost else 0)  # LAST_MOVES
