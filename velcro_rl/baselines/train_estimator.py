@@ -63,10 +63,11 @@ class DataConfig:
 @dataclass
 class FitConfig:
     """Supervised fit: Adam (tactile: whole episodes as sequences; vision: single frames),
-    ``held_out`` share of the episodes kept for the errors; ``epochs`` None = 40 (tactile) or 15
+    ``held_out`` share of the episodes kept for the errors; ``epochs`` None = 40 (tactile) or 25
     (vision); ``lr_schedule`` ``constant`` or ``cosine`` (the rate falls from ``lr`` along half a
     cosine, epoch by epoch, to 1 % of it in the last epoch), None = constant (tactile) or cosine
-    (vision: at a constant rate its held-out error swings by a factor 2 from epoch to epoch);
+    (vision: at a constant rate its held-out error swung between 6 and 15 cm over the last ten of
+    15 epochs; 25 cosine epochs end at 4.0 cm, 16 and 16 degrees, pretrained/README.md);
     ``threads`` torch's CPU threads for the fit."""
 
     epochs: Optional[int] = None
@@ -98,7 +99,7 @@ class EstimatorAppConfig:
 
 
 ConfigStore.instance().store(name="estimator_schema", node=EstimatorAppConfig)
-DEFAULT_EPOCHS = {"tactile": 40, "vision": 15}
+DEFAULT_EPOCHS = {"tactile": 40, "vision": 25}
 DEFAULT_LR_SCHEDULE = {"tactile": "constant", "vision": "cosine"}
 
 
