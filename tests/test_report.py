@@ -90,3 +90,22 @@ def test_readme_block_is_generated_from_the_report(tmp_path):
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "velcro-report:begin" in proc.stderr
     assert (tmp_path / "plain.md").read_text() == "no markers\n"
+
+
+def test_report_refuses_two_disagreeing_reports_of_one_baseline(tmp_path):
+    """Two vision-greedy evaluations of one case and seed (two estimators) in one folder: an error that
+    names both files, not the first one found; an exact copy of a report is one report."""
+    shipped = json.loads((ROOT / "results" / "baselines" / "vision_greedy_case1.json").read_text())
+    folder = tmp_path / "results"
+    (folder / "copy").mkdir(parents=True)
+    (folder / "vision_greedy_case1.json").write_text(json.dumps(shipped))
+    (folder / "copy" / "vision_greedy_case1.json").write_text(json.dumps(shipped))
+    out = rep.build_report([folder], tmp_path / "report")
+    assert out["evaluations"] == 2
+    row = next(line for line in (tmp_path / "report" / "table1.md").read_text().splitlines() if "Vision" in line)
+    assert f"| {100 * shipped['summary']['eta']:.0f} % (100 %) |" in row and "runs]" not in row
+    other = dict(shipped, summary=dict(shipped["summary"], eta=shipped["summary"]["eta"] - 0.1))
+    (folder / "another_estimator").mkdir()
+    (folder / "another_estimator" / "vision_greedy_case1.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="disagree: .*another_estimator"):
+        rep.build_report([folder], tmp_path / "report2")

@@ -85,17 +85,28 @@ def latest_per_run(evaluations: Sequence[dict]) -> list[dict]:
     """One report per (training run, case, episodes, seed): the one of the run's latest checkpoint.
 
     A training run's checkpoints (e.g. at 45 and 95 minutes) are not independent runs; copies of a
-    report in several folders are one report. Baselines are keyed by agent and seed.
+    report in several folders are one report. Baselines are keyed by agent and seed. Two reports with
+    one key and one checkpoint age whose figures differ (e.g. a baseline evaluated with two
+    estimators) raise a ValueError naming both files: no silent pick between them.
     """
     best: dict[tuple, dict] = {}
     for r in evaluations:
         checkpoint = r.get("checkpoint")
         run = str(Path(checkpoint).parent.parent) if checkpoint else r["agent"]
         key = (run, int(r["case"]), r.get("episodes_requested"), r.get("seed"))
-        frames = (r.get("counters") or {}).get("frames", 0) or 0
-        if key not in best or frames > ((best[key].get("counters") or {}).get("frames", 0) or 0):
+        frames = _frames(r)
+        if key in best and frames == _frames(best[key]) and r["summary"] != best[key]["summary"]:
+            raise ValueError(
+                f"two evaluation reports of {r['agent']} on case {r['case']} (seed {r.get('seed')}, "
+                f"{r.get('episodes_requested')} episodes) disagree: {best[key].get('path')} and {r.get('path')}; "
+                f"give the report only the one it should show (a file, or a folder without the other)")
+        if key not in best or frames > _frames(best[key]):
             best[key] = r
     return list(best.values())
+
+
+def _frames(report: dict) -> int:
+    return (report.get("counters") or {}).get("frames", 0) or 0
 
 
 def aggregate(evaluations: Sequence[dict]) -> dict[tuple[str, int | None, int], dict]:
