@@ -35,7 +35,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, machine_info, save_and_emit  # noqa: E402
 
-from velcro_rl.logging_utils import read_events  # noqa: E402
+from velcro_rl.training.logger import read_events  # noqa: E402
 
 SCENARIOS = ("sigint", "sigterm", "kill_worker")
 COUNTERS = ("frames", "episodes", "updates", "batches")

@@ -42,7 +42,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
-from velcro_rl.envs.torchrl_env import EnvConfig, estimate_normalizer_state, make_dm_env, make_env  # noqa: E402
+from velcro_rl.envs.torchrl_env import (  # noqa: E402
+    EnvConfig,
+    estimate_normalizer_state,
+    make_dm_env,
+    make_env,
+)
 
 
 def fake_factory(seed, time_limit=200):
@@ -184,11 +189,10 @@ def update_steps_per_s(args) -> float | None:
             batches = iter(trainer.collector)
             need = trainer.replay_cfg.batch_size * trainer.replay_cfg.slice_len
             while len(trainer.replay) < need:
-                trainer._process_batch(next(batches))
-            trainer._update()  # warm-up
+                trainer.ingestor.ingest(next(batches))
+            trainer.learner.update(1)  # warm-up
             t0 = time.perf_counter()
-            for _ in range(args.updates):
-                trainer._update()
+            trainer.learner.update(args.updates)
             return args.updates / (time.perf_counter() - t0)
         finally:
             trainer.close()

@@ -3,7 +3,7 @@ valid length (``TactileSequenceNet.exact_groups``, the default) against the sort
 before 2026-12-24 (``exact_groups=0``), side by side. (The change's other part, no sort of the
 samples when the valid ones are already in front, is in both: this isolates the grouping.)
 
-One update as the trainer makes it (``Trainer._update``): the loss over a ``[batch, slice_len]``
+One update as the trainer makes it (``Learner.update``): the loss over a ``[batch, slice_len]``
 slice in recurrent mode (the online and the target network, each over ``slice_len + 1`` decisions),
 its backward pass, the Adam step and the target updater's step; one thread. The slices are
 synthetic (random values) but their tactile histories have the valid lengths of real training:

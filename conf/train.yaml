@@ -24,7 +24,7 @@ env:
 # The default experiment: sized for a 60-minute budget on a 2-core CPU machine
 # (train.max_minutes=60; a run alone on such a machine collects 1.26x faster with
 # collector.num_collectors=2, scripts/touch_solo.sh). The paper's own setting is experiment=paper.
-# Measured on case 2 (README, "Learning: touch matters"): a smaller tactile encoder than the
+# Measured on case 2 (docs/results/learning.md): a smaller tactile encoder than the
 # authors' 234 / 512 (its LSTM was most of the full agent's compute: 79 % of the no-force agent's
 # decisions per minute instead of 43 %), lr 1e-4, 4-step targets inside each sampled slice and a
 # target copy every 100 updates (with 1-step targets and a copy every 250, an hour's updates move a

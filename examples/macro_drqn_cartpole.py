@@ -8,7 +8,7 @@ A plain TorchRL script (no Hydra, no velcro simulator) that reuses three of velc
   stacked as a ``[tau, 4]`` sequence with a mask;
 * :class:`velcro_rl.modules.TactileEncoder`: the LSTM-then-MLP encoder of that variable-length
   sequence (in velcro-rl it reads the 30 Hz fingertip forces);
-* :class:`velcro_rl.objectives.SequenceDQNLoss` with :class:`velcro_rl.replay.SequenceReplay`:
+* :class:`velcro_rl.objectives.SequenceDQNLoss` with :class:`velcro_rl.training.replay.SequenceReplay`:
   double DQN on ``[B, T]`` slices from the stored LSTM state, with ``gamma ** k`` per macro-step.
 
 Run ``python examples/macro_drqn_cartpole.py --frames 20000`` to train (a few minutes on a CPU; the
@@ -25,7 +25,14 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
-from torchrl.envs import Compose, GymEnv, InitTracker, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import (
+    Compose,
+    GymEnv,
+    InitTracker,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import LSTMModule, QValueModule, set_recurrent_mode
 from torchrl.objectives import HardUpdate
@@ -35,7 +42,7 @@ from velcro_rl.modules import TactileEncoder
 from velcro_rl.modules.config import ExplorationConfig
 from velcro_rl.modules.exploration import build_exploration
 from velcro_rl.objectives import SequenceDQNLoss
-from velcro_rl.replay import ReplayConfig, SequenceReplay
+from velcro_rl.training.replay import ReplayConfig, SequenceReplay
 
 OBS = "observation"
 

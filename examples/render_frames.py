@@ -19,9 +19,11 @@ import os
 
 import numpy as np
 
+# isort: off
 import velcro_rl  # noqa: F401  (first: it orders the GL libraries so egl and torch share a process)
 import velcro_rl.objectives  # noqa: F401
 import torchrl  # noqa: F401
+# isort: on
 from velcro_rl.baselines import GeomGreedy
 from velcro_rl.envs import Geometry, load
 

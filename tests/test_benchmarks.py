@@ -1,5 +1,5 @@
-"""Smoke test of the simulator benchmarks: both scripts run tiny (``--quick``) as subprocesses and end
-with one JSON line holding the expected headline keys."""
+"""Smoke tests of the benchmarks (``benchmarks/``: speed, robustness) and the studies (``studies/<topic>/``):
+each script runs tiny (``--quick``) as a subprocess and ends with one JSON line holding its headline keys."""
 
 from __future__ import annotations
 
@@ -13,14 +13,29 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+SCRIPT_DIRS = [REPO / "benchmarks", *sorted(p for p in (REPO / "studies").iterdir() if p.is_dir())]
+
+
+def _script(name: str) -> Path:
+    """Where the script ``name`` lives: ``benchmarks/`` or one of ``studies/<topic>/``."""
+    found = [d / name for d in SCRIPT_DIRS if (d / name).is_file()]
+    assert len(found) == 1, f"{name}: found {found}"
+    return found[0]
+
+
+def _add_script_dirs() -> None:
+    """Make the scripts importable as modules (their shared helpers live in ``benchmarks/_common.py``)."""
+    for d in SCRIPT_DIRS:
+        if str(d) not in sys.path:
+            sys.path.insert(0, str(d))
 
 
 # Generous limits: they catch a hang, not slowness. The first benchmark of a fresh clone compiles the
 # numba kernels (~10 s on the machines of 12-15, over 100 s on a slow, loaded one).
 def _run(script: str, *args: str, timeout: float = 280.0, quick: bool = True) -> dict:
-    """Run ``benchmarks/<script>`` (with ``--quick`` unless told not to); its last stdout line's JSON."""
+    """Run the benchmark or study ``script`` (with ``--quick`` unless told not to); its last stdout line's JSON."""
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), *(["--quick"] if quick else []), *args],
+    proc = subprocess.run([sys.executable, str(_script(script)), *(["--quick"] if quick else []), *args],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, f"{script} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     lines = [line for line in proc.stdout.splitlines() if line.strip()]
@@ -117,7 +132,7 @@ def test_blind_policies_quick(tmp_path):
 
 
 def test_hemisphere_directions_cover_the_upper_hemisphere_evenly():
-    sys.path.insert(0, str(REPO / "benchmarks"))
+    _add_script_dirs()
     from blind_policies import hemisphere_directions
 
     d = hemisphere_directions(26)
@@ -136,7 +151,7 @@ def test_soak_samples_memory_and_throughput(tmp_path):
     still starting its collector worker when the SIGINT came (exit -9 after the grace period)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join([str(REPO / "tests"), str(REPO)]))
     proc = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / "soak.py"), "--minutes", "5", "--frames", "200",
+        [sys.executable, str(_script("soak.py")), "--minutes", "5", "--frames", "200",
          "--interval", "3", "--settle-minutes", "0.02", "--run-dir", str(tmp_path / "run"),
          "--out", str(tmp_path / "soak.json"),
          "--", "env_factory=app_fakes:fake_load", "+env.task_kwargs.time_limit=12", "env.norm_steps=10",
@@ -161,7 +176,7 @@ def test_soak_samples_memory_and_throughput(tmp_path):
 @pytest.mark.timeout(240)
 def test_collection_measures_update_rate():
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "collection.py"), "--fake", "--repeats", "1",
+    proc = subprocess.run([sys.executable, str(_script("collection.py")), "--fake", "--repeats", "1",
                            "--workers", "1", "--steps", "50", "--decisions", "20", "--updates", "2"],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=230)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -172,7 +187,7 @@ def test_collection_measures_update_rate():
 @pytest.mark.timeout(120)
 def test_tactile_rule_runs(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "tactile_rule.py"), "--episodes", "1",
+    proc = subprocess.run([sys.executable, str(_script("tactile_rule.py")), "--episodes", "1",
                            "--cases", "1", "--workers", "1", "--out", str(tmp_path / "r.json")],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=110)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -182,7 +197,7 @@ def test_tactile_rule_runs(tmp_path):
 
 
 def _peel_test_module():
-    sys.path.insert(0, str(REPO / "benchmarks"))
+    _add_script_dirs()
     try:
         import peel_test
     finally:
@@ -239,12 +254,12 @@ def test_fidelity_records_the_parameters_in_effect(tmp_path):
 def test_open_loop_cone_redraws_the_directions_the_evaluation_followed(monkeypatch):
     """``open_loop_cone.episode_direction`` must give the direction each evaluation episode really
     followed: recorded from the policy itself during ``run_baseline_episodes`` on the real simulator."""
-    sys.path.insert(0, str(REPO / "benchmarks"))
+    _add_script_dirs()
     from open_loop_cone import episode_direction, strip_angles
 
     from velcro_rl.baselines import OpenLoop
     from velcro_rl.envs import load, test_set
-    from velcro_rl.rollouts import run_baseline_episodes
+    from velcro_rl.evaluation.rollouts import run_baseline_episodes
 
     followed = []
     original = OpenLoop.__call__
@@ -303,7 +318,7 @@ def test_learner_update_compares_the_tactile_groupings():
 
 
 def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
-    """benchmarks/touch_summary.py pairs a run's full and no-force evaluations, takes the training seed
+    """studies/touch/touch_summary.py pairs a run's full and no-force evaluations, takes the training seed
     from the run's name, leaves the protocol's own settings out of the overrides, and gives the gap."""
     def evaluation(obs, eta, frames):
         return {"exp_name": f"multistep-{obs}-tau8-case2-s3", "seed": 0,
@@ -319,7 +334,7 @@ def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
     (tmp_path / "z_multistep_full_case2.json").write_text(json.dumps(evaluation("full", 0.40, 10)))
     (tmp_path / "z_multistep_no_force_case2.json").write_text(json.dumps(evaluation("no_force", 0.30, 10)))
     (tmp_path / "z_soak_no_force.json").write_text(json.dumps({"command": "-m velcro_rl.train obs=no_force optim.lr=1e-4"}))
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "touch_summary.py"), "--dir", str(tmp_path)],
+    proc = subprocess.run([sys.executable, str(_script("touch_summary.py")), "--dir", str(tmp_path)],
                           capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     runs = {r["name"]: r for r in json.loads(proc.stdout.strip().splitlines()[-1])["runs"]}
@@ -336,7 +351,7 @@ def test_touch_summary_pairs_runs_and_reads_their_overrides(tmp_path):
 def test_touch_summary_pairs_outcomes_geometry_by_geometry():
     """The paired counts and McNemar's exact test of touch_summary, against counts done by hand; runs
     on different geometries are not paired."""
-    sys.path.insert(0, str(REPO / "benchmarks"))
+    _add_script_dirs()
     try:
         import touch_summary as ts
     finally:
@@ -358,9 +373,9 @@ def test_touch_summary_pairs_outcomes_geometry_by_geometry():
 
 
 def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_path):
-    """benchmarks/value_calibration.py on a tiny training run's checkpoint (fake velcro env): its
+    """studies/touch/value_calibration.py on a tiny training run's checkpoint (fake velcro env): its
     returns are the replay's own discounted rewards, episode by episode, and the figures are finite."""
-    sys.path.insert(0, str(REPO / "benchmarks"))
+    _add_script_dirs()
     try:
         import value_calibration as vc
     finally:
@@ -379,7 +394,7 @@ def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_
         cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert train.returncode == 0, train.stderr[-3000:]
     out = tmp_path / "cal.json"
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "value_calibration.py"), str(run_dir),
+    proc = subprocess.run([sys.executable, str(_script("value_calibration.py")), str(run_dir),
                            "--out", str(out)], cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     row = json.loads(proc.stdout.strip().splitlines()[-1])["runs"][0]
@@ -388,7 +403,7 @@ def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_
     # the figures are the replay's: recompute the mean reward of the episodes it used
     from tensordict import TensorDict
 
-    from velcro_rl.checkpoint import load_checkpoint
+    from velcro_rl.utils.checkpoint import load_checkpoint
 
     _, ckpt = load_checkpoint(run_dir)
     storage = TensorDict.load_memmap(ckpt / "replay" / "buffer" / "storage")

@@ -10,10 +10,11 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import OmegaConf
 
-import velcro_rl.config  # noqa: F401 - registers the schemas
-from velcro_rl.config import TrainConfig, to_dataclass, validate_train_config
+import velcro_rl.training.config  # noqa: F401 - registers the schemas
 from velcro_rl.envs.torchrl_env import EnvConfig
 from velcro_rl.modules.config import QNetConfig
+from velcro_rl.training.config import TrainConfig, validate_train_config
+from velcro_rl.utils.structured import to_dataclass
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 AGENTS = ("multistep", "singlestep", "reactive")
@@ -66,7 +67,7 @@ def test_defaults(hydra_conf):
     assert cfg.optim.name == "rmsprop"
     assert cfg.logger.backend == "wandb" and cfg.logger.offline is True
     assert cfg.train.max_minutes == 60.0
-    # the default experiment's learner (README, "Learning: touch matters")
+    # the default experiment's learner (docs/results/learning.md)
     assert (cfg.agent.qnet.tactile_lstm_hidden, cfg.agent.qnet.tactile_hidden) == (64, 128)
     assert cfg.optim.lr == pytest.approx(1e-4) and cfg.loss.n_step == 4 and cfg.loss.hard_period == 100
     # the composed config is the typed schema
@@ -80,8 +81,7 @@ def test_the_run_seed_seeds_the_environment(hydra_conf):
 
     assert _compose("seed=3").env.seed == 3
     assert _compose("seed=3", "env.seed=5").env.seed == 5
-    trainer = Trainer(_compose("seed=2", "logger=none"), run_dir=None)
-    trainer._dataclasses()
+    trainer = Trainer(_compose("seed=2", "logger=none"), run_dir=None)  # its component configs, nothing built
     assert trainer.env_cfg.seed == 2
 
 

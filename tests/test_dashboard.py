@@ -10,7 +10,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_resume import _tiny_cfg  # noqa: E402
 
-from velcro_rl.logging_utils import read_csv_scalars  # noqa: E402
+from velcro_rl.training.logger import read_csv_scalars  # noqa: E402
 from velcro_rl.train import Trainer, run_tags  # noqa: E402
 
 
@@ -50,7 +50,7 @@ def test_wandb_close_returns_once_the_offline_run_is_on_disk(tmp_path, monkeypat
     import shutil
     import threading
 
-    from velcro_rl.logging_utils import MetricLogger, read_wandb_offline, wait_for_wandb_file
+    from velcro_rl.training.logger import MetricLogger, read_wandb_offline, wait_for_wandb_file
 
     monkeypatch.setenv("WANDB_MODE", "offline")
     log = MetricLogger("wandb", tmp_path / "run", exp_name="close-test")

@@ -1,4 +1,4 @@
-"""Demonstrations (``velcro_rl.demonstrations``, ``demo.*``): recording, the margin loss, training with them."""
+"""Demonstrations (``velcro_rl.training.demonstrations``, ``demo.*``): recording, the margin loss, training with them."""
 
 from __future__ import annotations
 
@@ -9,13 +9,17 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from velcro_rl.demonstrations import DemoConfig, PrivilegedScriptPolicy, collect_demonstrations
 from velcro_rl.envs import spec as S
 from velcro_rl.envs.torchrl_env import EnvConfig, make_env
 from velcro_rl.modules import build_q_network
 from velcro_rl.modules.config import QNetConfig
 from velcro_rl.objectives import make_loss
 from velcro_rl.objectives.sequence_dqn import EXPERT
+from velcro_rl.training.demonstrations import (
+    DemoConfig,
+    PrivilegedScriptPolicy,
+    collect_demonstrations,
+)
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 
@@ -195,8 +199,8 @@ def test_repeat_aware_geom_greedy_peels_where_one_step_moves_time_out():
     primitive, GeomGreedy's repeated moves ran past its target and it swung back and forth until
     the time limit (measured 2026-12-21); judged by where the repeat ends, it peels the strip."""
     from velcro_rl.baselines.scripted import GeomGreedy
-    from velcro_rl.demonstrations import make_demonstrator
     from velcro_rl.envs import load, test_set
+    from velcro_rl.training.demonstrations import make_demonstrator
 
     geometry = test_set(2)[5]
     env = make_env(EnvConfig(name="case2", tau=8, normalize=False, task_kwargs={"privileged": True}),
@@ -213,7 +217,7 @@ def test_repeat_aware_geom_greedy_peels_where_one_step_moves_time_out():
 def test_recording_plans_for_the_envs_own_repeat_limit(fake_velcro_factory, monkeypatch):
     """``collect_demonstrations`` reads tau from the env's macro-action transform, so a caller
     cannot record with a demonstrator planning for another repeat limit."""
-    import velcro_rl.demonstrations as demonstrations
+    import velcro_rl.training.demonstrations as demonstrations
 
     seen = []
     original = demonstrations.make_demonstrator

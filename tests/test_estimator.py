@@ -10,7 +10,7 @@ import torch
 from omegaconf import OmegaConf
 
 from velcro_rl.baselines import estimator_data as data_lib
-from velcro_rl.baselines.estimator import BoundaryEstimator, FEATURES, load_estimator
+from velcro_rl.baselines.estimators.tactile import BoundaryEstimator, FEATURES, load_estimator
 from velcro_rl.baselines.tactile_greedy import TactileGreedy
 from velcro_rl.baselines.train_estimator import EstimatorAppConfig, FitConfig, fit_estimator
 from velcro_rl.envs import Geometry, load, spec

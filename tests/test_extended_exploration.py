@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-import velcro_rl.config  # noqa: F401
+import velcro_rl.training.config  # noqa: F401
 from velcro_rl.modules import ExplorationConfig, build_exploration
 from velcro_rl.modules.exploration import TemporallyExtendedEGreedy
 

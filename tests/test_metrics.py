@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from velcro_rl.metrics import EpisodeResult, flat_metrics, peeled_histogram, summarize
+from velcro_rl.evaluation.metrics import EpisodeResult, flat_metrics, peeled_histogram, summarize
 
 
 def _ep(i, success, t, ret, peeled, lost=False):

@@ -1,4 +1,4 @@
-"""The peel law of ``benchmarks/open_loop_law.py`` and the simulator's blind straight pulls.
+"""The peel law of ``studies/mechanics/open_loop_law.py`` and the simulator's blind straight pulls.
 
 The law: a straight pull along ``d`` from the start peels a level strip when ``d . t`` exceeds
 ``sqrt(F90 / (2 H))`` (``t`` along the strip toward the attached part, ``H`` the pinch's hold), and
@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(REPO / "benchmarks"))  # _common.py
+sys.path.insert(0, str(REPO / "studies" / "mechanics"))
 
 from open_loop_law import required_pull, steady_peels, threshold, uniform_hemisphere  # noqa: E402
 

@@ -39,7 +39,7 @@ def test_ray_collector_trains_and_keeps_workers_episodes_apart(tmp_path):
     assert _raylets() <= before, "the run left its local Ray cluster running"
 
     # every stored episode is one worker's episode: one reset at its start, one worker index
-    from velcro_rl.replay import EPISODE_KEY, ReplayConfig, SequenceReplay
+    from velcro_rl.training.replay import EPISODE_KEY, ReplayConfig, SequenceReplay
 
     ckpt = sorted((run_dir / "checkpoints").glob("step_*"))[-1]
     rb = SequenceReplay(ReplayConfig(capacity=2000, slice_len=4, batch_size=16))

@@ -1,4 +1,4 @@
-"""Tests for velcro_rl.replay: slices inside one episode, padding of short episodes, checkpoints,
+"""Tests for velcro_rl.training.replay: slices inside one episode, padding of short episodes, checkpoints,
 prioritized slices, and a collector -> replay -> loss run on the fake velcro env."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from velcro_rl.replay import EPISODE_KEY, ReplayConfig, make_replay_buffer
+from velcro_rl.training.replay import EPISODE_KEY, ReplayConfig, make_replay_buffer
 
 torch.set_num_threads(1)
 
@@ -221,7 +221,12 @@ def test_collector_replay_loss_on_fake_env(fake_velcro_factory):
     from torchrl.modules import set_recurrent_mode
 
     from velcro_rl.envs.torchrl_env import EnvConfig, make_env
-    from velcro_rl.modules import ExplorationConfig, QNetConfig, build_exploration, build_q_network
+    from velcro_rl.modules import (
+        ExplorationConfig,
+        QNetConfig,
+        build_exploration,
+        build_q_network,
+    )
     from velcro_rl.objectives import DQNConfig, make_loss
 
     torch.manual_seed(0)

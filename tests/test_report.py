@@ -39,6 +39,7 @@ def test_report_tables_from_real_evaluations(tmp_path):
 
 def test_report_training_curves_from_a_run(tmp_path):
     from test_resume import _tiny_cfg
+
     from velcro_rl.train import Trainer
 
     cfg = _tiny_cfg(tmp_path, frames=60)
@@ -109,3 +110,27 @@ def test_report_refuses_two_disagreeing_reports_of_one_baseline(tmp_path):
     (folder / "another_estimator" / "vision_greedy_case1.json").write_text(json.dumps(other))
     with pytest.raises(ValueError, match="disagree: .*another_estimator"):
         rep.build_report([folder], tmp_path / "report2")
+
+
+def test_checkpoint_curves_become_a_figure_and_a_table(tmp_path):
+    """The learning study's curve files (studies/learning/checkpoint_curve.py) are found, grouped into
+    arms by their label without the seed, and tabulated checkpoint by checkpoint."""
+    import json as _json
+
+    def curve(label, points):
+        return {"study": "checkpoint_curve", "run": f"outputs/study/{label}", "label": label, "cases": [2, 3],
+                "episodes": 100, "curve": [{"minutes": m, "decisions": d, "eta_case2": e2, "eta_case3": e3}
+                                            for m, d, e2, e3 in points]}
+
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "a_s0.json").write_text(_json.dumps(curve("base_s0", [(15.0, 30000, 0.41, 0.22), (30.1, 61000, 0.63, 0.4)])))
+    (results / "b_s0.json").write_text(_json.dumps(curve("upb18_s0", [(15.2, 25000, 0.5, 0.31)])))
+    (results / "unrelated.json").write_text(_json.dumps({"study": "something else", "curve": [1]}))
+    report = rep.build_report([results], tmp_path / "out")
+    assert report["test_curves"] == 2 and report["evaluations"] == 0
+    table = (tmp_path / "out" / "test_curves.md").read_text().splitlines()
+    assert table[2:] == ["| base | base_s0 | 15.0 | 30000 | 41 % | 22 % |", "| base | base_s0 | 30.1 | 61000 | 63 % | 40 % |",
+                         "| upb18 | upb18_s0 | 15.2 | 25000 | 50 % | 31 % |"]
+    assert (tmp_path / "out" / "test_curves.png").stat().st_size > 10_000
+    assert "## Test success against training minutes" in (tmp_path / "out" / "index.md").read_text()

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from velcro_rl import checkpoint as ck
-from velcro_rl.logging_utils import read_csv_scalars, truncate_csv_scalars
+from velcro_rl.utils import checkpoint as ck
+from velcro_rl.training.logger import read_csv_scalars, truncate_csv_scalars
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = "app_fakes:fake_load"
@@ -222,7 +222,7 @@ def test_kill_during_save_keeps_previous_checkpoint(tmp_path):
     script = textwrap.dedent(
         f"""
         import os, signal, torch
-        from velcro_rl import checkpoint as ck
+        from velcro_rl.utils import checkpoint as ck
         ck.save_checkpoint({str(tmp_path)!r}, 1, {{"v": torch.tensor(1)}})
         def die(path):
             path.mkdir()

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from test_resume import _env
-from velcro_rl import checkpoint as ck
-from velcro_rl.logging_utils import read_events
+from velcro_rl.utils import checkpoint as ck
+from velcro_rl.training.logger import read_events
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = "app_fakes:fake_load"
@@ -319,7 +319,7 @@ def test_torchrl_noticing_a_dead_worker_first_still_gives_the_watchdog_failure()
     """TorchRL's iterator raises its own RuntimeError when it sees a dead worker before the watcher's
     next poll (seen in benchmarks/clean_stop.py under load): the run must still get CollectorFailure,
     which it turns into a final checkpoint and exit 1, not a traceback."""
-    from velcro_rl.run_control import CollectorFailure, CollectorWatchdog
+    from velcro_rl.utils.run_control import CollectorFailure, CollectorWatchdog
 
     watchdog = CollectorWatchdog(lambda: [_DeadProcess()], poll_s=3600.0)  # the watcher never polls
     with watchdog:

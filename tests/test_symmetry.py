@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
-import velcro_rl.config  # noqa: F401
+import velcro_rl.training.config  # noqa: F401
 from velcro_rl.envs import frames
 from velcro_rl.modules import QNetConfig, build_q_network
 from velcro_rl.modules.symmetry import (
@@ -125,7 +125,7 @@ def test_bad_configurations_are_refused():
 @pytest.mark.timeout(600)
 def test_trains_and_evaluates_on_the_real_simulator(tmp_path):
     """A real training iteration with the symmetry, its checkpoint's statistics, and an evaluation."""
-    from velcro_rl.checkpoint import load_checkpoint
+    from velcro_rl.utils.checkpoint import load_checkpoint
     from velcro_rl.evaluate import evaluate_checkpoint, test_geometries
     from velcro_rl.train import train
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-import velcro_rl.config  # noqa: F401
-from velcro_rl.logging_utils import read_csv_scalars
+import velcro_rl.training.config  # noqa: F401
+from velcro_rl.training.logger import read_csv_scalars
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
@@ -86,7 +86,7 @@ def test_one_training_iteration(tmp_path, agent, tau, obs, env, logger):
         assert [e.step for e in acc.Scalars("train/loss")][-1] == 20
         assert f"eval/{env}/eta" in acc.Tags()["scalars"]
     elif logger == "wandb":  # read the offline run back, without syncing it
-        from velcro_rl.logging_utils import read_wandb_offline
+        from velcro_rl.training.logger import read_wandb_offline
 
         run = read_wandb_offline(tmp_path)
         assert run["complete"], "train() returned before the W&B run file held its exit record"

@@ -11,15 +11,14 @@ import torch
 
 pytest.importorskip("torchvision")
 
-from velcro_rl.baselines import vision_data  # noqa: E402
+from python_runner import run_python  # noqa: E402
+
+from velcro_rl.baselines.estimators import vision_data  # noqa: E402
+from velcro_rl.baselines.estimators.vision import VisionEstimator, load_vision_estimator  # noqa: E402
 from velcro_rl.baselines.train_estimator import FitConfig, fit_vision_estimator  # noqa: E402
-from velcro_rl.baselines.vision import VisionEstimator, load_vision_estimator  # noqa: E402
 from velcro_rl.baselines.vision_greedy import VisionGreedy  # noqa: E402
 from velcro_rl.envs import Geometry, load, spec  # noqa: E402
 from velcro_rl.envs.geometry import rotation_matrix  # noqa: E402
-
-from python_runner import run_python  # noqa: E402
-
 
 
 def test_the_camera_sees_the_strip_but_not_which_hooks_hold():
@@ -142,10 +141,10 @@ def test_app_trains_a_vision_estimator_and_evaluate_runs_vision_greedy_on_it(tmp
 
 
 def _errors_benchmark_reads_the_fit_s_held_out_images(run_dir, summary, tmp_path):
-    """benchmarks/vision_estimator_errors.py on the app's own estimator and dataset: the same held-out
+    """studies/baselines/vision_estimator_errors.py on the app's own estimator and dataset: the same held-out
     images, each binned by peeled extent and by what the camera sees; a dataset the estimator was not
     fitted on is refused."""
-    script = str(Path(__file__).resolve().parents[1] / "benchmarks" / "vision_estimator_errors.py")
+    script = str(Path(__file__).resolve().parents[1] / "studies" / "baselines" / "vision_estimator_errors.py")
     out_json = tmp_path / "errors.json"
     out = run_python([script, "--estimator", str(run_dir / "estimator.pt"), "--dataset", str(run_dir / "dataset.pt"),
                       "--out", str(out_json)])
@@ -200,11 +199,11 @@ def test_camera_view_projects_the_flat_strip_onto_its_own_depth_and_hides_what_l
 
 @pytest.mark.timeout(300)
 def test_vision_greedy_view_scores_every_decision_of_the_episodes_it_runs(tmp_path):
-    """benchmarks/vision_greedy_view.py: one decision row per move of vision-greedy's own episode, each
+    """studies/baselines/vision_greedy_view.py: one decision row per move of vision-greedy's own episode, each
     frame seen, hidden or out of frame."""
     estimator = VisionEstimator(image_size=32).save(tmp_path / "v.pt")
     out_json = tmp_path / "view.json"
-    script = str(Path(__file__).resolve().parents[1] / "benchmarks" / "vision_greedy_view.py")
+    script = str(Path(__file__).resolve().parents[1] / "studies" / "baselines" / "vision_greedy_view.py")
     out = run_python([script, "--estimator", str(estimator), "--episodes", "1", "--cases", "2", "--workers", "1",
                       "--out", str(out_json)])
     assert out.returncode == 0, out.stderr[-3000:]

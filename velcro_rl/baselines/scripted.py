@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
 import dm_env
+import numpy as np
 
 from velcro_rl.envs import spec
 
@@ -55,7 +55,7 @@ class GeomGreedy:
         end (the first point on that sphere, or ``repeat`` primitives out) instead of by one step:
         judged by one step, a move toward the target on a slack flap ran on for up to ``repeat``
         primitives, past it, and the next decisions swung back and forth until the time limit
-        (measured in the tau-8 macro env on 20 case-2 draws, ``benchmarks/demonstrator_macro.py``:
+        (measured in the tau-8 macro env on 20 case-2 draws, ``studies/touch/demonstrator_macro.py``:
         12 peels judged by one step, 19 judged by where the repeats end).
     """
 

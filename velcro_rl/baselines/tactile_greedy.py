@@ -1,7 +1,7 @@
 """Tactile-greedy (the paper's section V-D): GeomGreedy acting on a boundary estimated from touch.
 
 The policy never sees the privileged observations: each move it feeds the move's tactile block, the
-gripper pose and the move it made to a trained :class:`~velcro_rl.baselines.estimator.BoundaryEstimator`
+gripper pose and the move it made to a trained :class:`~velcro_rl.baselines.estimators.tactile.BoundaryEstimator`
 (its LSTM state carried through the episode), and gives :class:`~velcro_rl.baselines.GeomGreedy` the
 estimated boundary point, normal and direction in place of the true ones.
 """
@@ -13,11 +13,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from velcro_rl.baselines.estimator import BoundaryEstimator, load_estimator, step_features
 from velcro_rl.baselines.estimated_greedy import EstimatedGreedy
+from velcro_rl.baselines.estimators.tactile import (
+    BoundaryEstimator,
+    load_estimator,
+    step_features,
+)
 from velcro_rl.envs import spec
+from velcro_rl.utils.resources import pretrained_path
 
-DEFAULT_ESTIMATOR = Path(__file__).resolve().parents[2] / "pretrained" / "tactile_estimator.pt"
+DEFAULT_ESTIMATOR = pretrained_path("tactile_estimator.pt")
 """The shipped estimator (``pretrained/tactile_estimator.pt``, see ``pretrained/README.md``)."""
 
 

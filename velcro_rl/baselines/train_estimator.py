@@ -5,15 +5,15 @@
     python -m velcro_rl.baselines.train_estimator kind=tactile data.load=<dataset.pt>        # reuse data
 
 Writes into the run directory (``outputs/estimator/<date>/<time>`` by default): ``dataset.pt`` (format
-in :mod:`velcro_rl.baselines.estimator_data`), ``estimator.pt`` (weights, normaliser, and how it was
+in :mod:`velcro_rl.baselines.estimators.tactile_data`), ``estimator.pt`` (weights, normaliser, and how it was
 made), and ``summary.json`` with the held-out errors (boundary position in cm, normal and direction
 in degrees). ``evaluate agent=tactile_greedy checkpoint=<run dir>/estimator.pt`` then runs the
 baseline on it.
 
 ``kind=vision`` (the paper's vision-greedy) does the same with camera frames of the exploration
-episodes (format in :mod:`velcro_rl.baselines.vision_data`, ``data.image_size`` pixels, a frame kept
+episodes (format in :mod:`velcro_rl.baselines.estimators.vision_data`, ``data.image_size`` pixels, a frame kept
 after each move with probability ``data.image_rate``) and a ResNet-18 on RGB-D
-(:mod:`velcro_rl.baselines.vision`); ``evaluate agent=vision_greedy checkpoint=<run dir>/estimator.pt``
+(:mod:`velcro_rl.baselines.estimators.vision`); ``evaluate agent=vision_greedy checkpoint=<run dir>/estimator.pt``
 runs it. It needs torchvision (the ``vision`` extra, which ``scripts/run.sh`` installs).
 """
 
@@ -32,11 +32,17 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from velcro_rl.baselines import estimator_data as data_lib
-from velcro_rl.baselines.estimator import BoundaryEstimator, boundary_errors, boundary_loss, prediction_errors
+from velcro_rl.baselines.estimators import tactile_data as data_lib
+from velcro_rl.baselines.estimators.tactile import (
+    BoundaryEstimator,
+    boundary_errors,
+    boundary_loss,
+    prediction_errors,
+)
+from velcro_rl.utils.resources import conf_dir
 
 log = logging.getLogger("velcro_rl.train_estimator")
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+CONF_DIR = conf_dir()
 KINDS = ("tactile", "vision")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -142,7 +148,7 @@ def _show(epochs, row: dict) -> None:
 def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig,
                   progress: bool = False) -> tuple[BoundaryEstimator, dict]:
     """Fit a :class:`BoundaryEstimator` on ``train`` (split layout of
-    :func:`~velcro_rl.baselines.estimator_data.split`); returns it and the loss history with the
+    :func:`~velcro_rl.baselines.estimators.tactile_data.split`); returns it and the loss history with the
     held-out errors."""
     torch.manual_seed(cfg.seed)
     mask = train["mask"]
@@ -163,11 +169,11 @@ def fit_estimator(train: dict, held_out: dict | None, cfg: FitConfig,
 
 def fit_vision_estimator(train: dict, held_out: dict | None, cfg: FitConfig, image_size: int,
                          progress: bool = False) -> tuple:
-    """Fit a :class:`~velcro_rl.baselines.vision.VisionEstimator` on ``train`` (split layout of
-    :func:`~velcro_rl.baselines.vision_data.split_images`); returns it and the loss history with the
+    """Fit a :class:`~velcro_rl.baselines.estimators.vision.VisionEstimator` on ``train`` (split layout of
+    :func:`~velcro_rl.baselines.estimators.vision_data.split_images`); returns it and the loss history with the
     held-out errors."""
-    from velcro_rl.baselines.vision import VisionEstimator
-    from velcro_rl.baselines.vision_data import images
+    from velcro_rl.baselines.estimators.vision import VisionEstimator
+    from velcro_rl.baselines.estimators.vision_data import images
 
     torch.manual_seed(cfg.seed)
     n = int(train["rgb"].shape[0])
@@ -228,7 +234,7 @@ def _fit(model, n: int, batch_loss, held_out_errors, cfg: FitConfig, kind: str, 
 @torch.no_grad()
 def vision_errors(model, batch: dict, chunk: int = 128) -> dict:
     """Held-out errors of a vision estimator over the images of ``batch`` (see :func:`prediction_errors`)."""
-    from velcro_rl.baselines.vision_data import images
+    from velcro_rl.baselines.estimators.vision_data import images
 
     model.eval()
     parts = [model(images(batch, slice(i, i + chunk))) for i in range(0, int(batch["rgb"].shape[0]), chunk)]
@@ -253,7 +259,7 @@ def run(cfg: EstimatorAppConfig | DictConfig, run_dir: str | Path) -> dict:
         sizes = {"moves": int(dataset["mask"].sum()), "train_episodes": int(train["features"].shape[0]),
                  "held_out_episodes": int(held_out["features"].shape[0])}
     else:
-        from velcro_rl.baselines import vision_data
+        from velcro_rl.baselines.estimators import vision_data
 
         train, held_out = vision_data.split_images(dataset, cfg.fit.held_out, seed=cfg.fit.seed)
         model, info = fit_vision_estimator(train, held_out, cfg.fit, int(dataset["config"]["image_size"]),
@@ -288,12 +294,23 @@ def _dataset(cfg: EstimatorAppConfig, run_dir: Path) -> tuple[dict, Path]:
     """The run's dataset: ``data.load``, or collected now and saved as ``run_dir/dataset.pt``."""
     d = cfg.data
     if cfg.kind == "tactile":
-        from velcro_rl.baselines.estimator_data import collect_dataset as collect, load_dataset as load, save_dataset as save
+        from velcro_rl.baselines.estimators.tactile_data import (
+            collect_dataset as collect,
+        )
+        from velcro_rl.baselines.estimators.tactile_data import load_dataset as load
+        from velcro_rl.baselines.estimators.tactile_data import save_dataset as save
 
         extra = {}
     else:
-        from velcro_rl.baselines.vision_data import (collect_image_dataset as collect, load_image_dataset as load,
-                                                     save_image_dataset as save)
+        from velcro_rl.baselines.estimators.vision_data import (
+            collect_image_dataset as collect,
+        )
+        from velcro_rl.baselines.estimators.vision_data import (
+            load_image_dataset as load,
+        )
+        from velcro_rl.baselines.estimators.vision_data import (
+            save_image_dataset as save,
+        )
 
         extra = {"image_size": int(d.image_size), "image_rate": float(d.image_rate)}
     if d.load:
@@ -318,7 +335,7 @@ def _flat(d: dict, prefix: str = "") -> dict:
 def _hydra_main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
-    from velcro_rl.run_control import use_standard_start_method
+    from velcro_rl.utils.run_control import use_standard_start_method
 
     use_standard_start_method()
     summary = run(cfg, HydraConfig.get().runtime.output_dir)

@@ -2,7 +2,7 @@
 
 Each move the policy reads the fixed camera's RGB-D image (observation ``rgbd``: the environment needs
 ``camera_size`` = the estimator's ``image_size``), has a trained
-:class:`~velcro_rl.baselines.vision.VisionEstimator` estimate the boundary point, normal and
+:class:`~velcro_rl.baselines.estimators.vision.VisionEstimator` estimate the boundary point, normal and
 direction, and gives :class:`~velcro_rl.baselines.GeomGreedy` the estimate in place of the true,
 privileged boundary, which it never sees.
 """
@@ -15,10 +15,11 @@ import numpy as np
 import torch
 
 from velcro_rl.baselines.estimated_greedy import EstimatedGreedy
-from velcro_rl.baselines.vision import VisionEstimator, load_vision_estimator
+from velcro_rl.baselines.estimators.vision import VisionEstimator, load_vision_estimator
 from velcro_rl.envs import spec
+from velcro_rl.utils.resources import pretrained_path
 
-DEFAULT_VISION_ESTIMATOR = Path(__file__).resolve().parents[2] / "pretrained" / "vision_estimator.pt"
+DEFAULT_VISION_ESTIMATOR = pretrained_path("vision_estimator.pt")
 """The shipped estimator (``pretrained/vision_estimator.pt``, see ``pretrained/README.md``)."""
 
 

@@ -3,8 +3,7 @@
 Why: the task is symmetric under quarter turns about the world's z axis. Yaw is drawn uniformly, the
 offsets from a square, both tilts from the same range, and the six primitives map onto each other
 (+x -> +y -> -x -> -y). A policy in world coordinates must learn the same peel four times, once per
-heading quadrant. Learned agents settled on one horizontal axis pair and lifted elsewhere (README,
-"Learning: touch matters").
+heading quadrant. Learned agents settled on one horizontal axis pair and lifted elsewhere (docs/results/learning.md).
 
 The frame is chosen once per episode from the palm's heading at the grasp: the robot knows its own
 wrist's yaw, and the authors' observation carried the pads' rotation matrices (REFERENCE.md section 3).

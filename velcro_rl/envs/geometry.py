@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -199,3 +199,12 @@ def test_set(case: int) -> list[Geometry]:
 
 
 test_set.__test__ = False  # not a pytest test despite the name
+
+
+def geometry_to_dict(geometry: Any) -> Any:
+    """JSON-ready description of a geometry (a dataclass, a registry name or anything else)."""
+    if dataclasses.is_dataclass(geometry) and not isinstance(geometry, type):
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(geometry).items()}
+    if isinstance(geometry, (str, int, float, bool)) or geometry is None:
+        return geometry
+    return repr(geometry)

@@ -25,7 +25,7 @@ class TaskParams:
 
     Attributes:
       delta: length (m) of one primitive move [0.015]. With 1.5 cm moves geom-greedy peels the 0.72 m
-        strip in 77-89 actions on average over the test cases (README), 38-45 % of the 200-action
+        strip in 77-89 actions on average over the test cases (docs/baselines.md), 38-45 % of the 200-action
         budget (paper: 49.5-61.8 actions, 25-31 %).
       action_duration: simulated time (s) of one primitive [0.5 s, the paper's 15 samples at 30 Hz].
       num_samples: tactile samples per primitive [15].
@@ -123,7 +123,7 @@ class VelcroPeel(base.Task):
     # -------------------------------------------------------------------------------- observers
     def add_observer(self, observer) -> None:
         """Call ``observer(physics, task)`` after each reset and after each primitive move (e.g. a
-        :class:`velcro_rl.video.EpisodeVideo`). Observers must not change the physics."""
+        :class:`velcro_rl.evaluation.video.EpisodeVideo`). Observers must not change the physics."""
         self._observers.append(observer)
 
     @property

@@ -64,7 +64,7 @@ STOP_RULES = ("force", "displacement")
 DEFAULT_FORCE_THRESHOLD = 15.0
 """N, compared with the peak *net* fingertip force |F1 + F2| of a primitive (``force_measure="net"``).
 
-How it was chosen: from the simulator's own tactile-void map (``benchmarks/fidelity.py --only void``, simulator
+How it was chosen: from the simulator's own tactile-void map (``studies/mechanics/fidelity.py --only void``, simulator
 at commit c658892, flat strip, straight pulls at angles theta after pre-peeling a fraction eta): every pull
 of the fully attached strip (eta = 0, all 13 angles) peaks at 26 N or more, while once part of the strip is
 peeled (eta >= 0.1) the moves that only take up slack (theta <= 75 deg) peak at 1-10.3 N and real pulls reach

@@ -1,8 +1,7 @@
 """Quarter-turn symmetry for the Q-network: ``Q(o, a) = mean_k Q'(g_k o, g_k a)`` (``agent.qnet.symmetry=c4``).
 
 Why: the task is symmetric under quarter turns about the world's vertical (:mod:`velcro_rl.envs.frames`),
-yet every learned world-frame agent used one horizontal axis pair and lifted otherwise (README,
-"Learning: touch matters"). Averaging one network over the four turns of its input makes the policy
+yet every learned world-frame agent used one horizontal axis pair and lifted otherwise (docs/results/learning.md). Averaging one network over the four turns of its input makes the policy
 equivariant by construction: a peel learnt for strips pointing +x is the same peel, turned, for strips
 pointing +y, -x and -y, and each training episode teaches all four. The grasp frame
 (``grasp_frame=True``) reaches the symmetry differently, by handing the agent the heading; this wrapper
@@ -178,3 +177,17 @@ __all__ = [
     "quarter_turn_primer",
     "turn_vectors",
 ]
+
+
+def symmetric_norm_state(norm_state: dict | None, estimate) -> dict:
+    """The normalisation statistics of a quarter-turn-averaged network (``agent.qnet.symmetry=c4``):
+    ``estimate()`` made symmetric on a fresh run (``norm_state`` None); on resume the checkpoint's
+    ``norm_state``, which must already be symmetric (else ``ValueError``)."""
+    if norm_state is None:
+        return quarter_turn_norm_state(estimate())
+    if not is_quarter_turn_symmetric(norm_state):
+        raise ValueError(
+            "agent.qnet.symmetry=c4 needs quarter-turn-symmetric normalisation statistics, and the "
+            "checkpoint's are not (was it trained without the symmetry?)"
+        )
+    return norm_state

@@ -8,7 +8,7 @@ the standard auxiliary-task device for partially observable RL (e.g. Jaderberg e
 Lample & Chaplot 2017 predict game features from a DRQN's state). The tactile-greedy baseline shows
 that the boundary is recoverable from touch and pose (``velcro_rl.baselines``); the Q-learning signal
 alone (hooks broken per move) rarely teaches the memory to track it within an hour of this machine
-(README, "Learning: touch matters").
+(docs/results/learning.md).
 
 What the policy acts on is unchanged: the head is not part of the Q-network, and evaluation needs
 neither the head nor privileged observations. The no-force and no-position ablations get the same
@@ -22,7 +22,12 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 from torch import nn
 
-from velcro_rl.envs.spec import BOUNDARY_DIRECTION, BOUNDARY_NORMAL, BOUNDARY_POINT, PRIVILEGED_KEYS
+from velcro_rl.envs.spec import (
+    BOUNDARY_DIRECTION,
+    BOUNDARY_NORMAL,
+    BOUNDARY_POINT,
+    PRIVILEGED_KEYS,
+)
 
 POINT_SCALE = 10.0
 """The boundary point is regressed in decimetres (world frame) so its targets are O(1) like the unit vectors."""

@@ -29,7 +29,7 @@ class DQNConfig:
             fits the mean of the TD targets, the expected return. With rewards of several hooks per
             decision the TD errors are tens, so Huber works in its unit-slope tails: its fit is a
             median, and a median ignores the minority of targets where the hold is lost. Measured on
-            case 2 (``benchmarks/value_calibration.py``): Huber's Q-values came out at 2.1 x the
+            case 2 (``studies/touch/value_calibration.py``): Huber's Q-values came out at 2.1 x the
             returns that followed, the value of an episode that never ends; L2's at 1.18 x (full
             agent), and the full agent peeled 51 % instead of 43 % (docs/touch_experiments.md).
         n_step: decisions of one sampled slice summed before bootstrapping (1 = one-step TD). A

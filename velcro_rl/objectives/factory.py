@@ -32,7 +32,7 @@ def make_loss(qnet: TensorDictModule, cfg: DQNConfig | None = None, expert_margi
     ``qnet`` so the collector's policy follows training, plus the second network for
     ``clipped_double_q``); target parameters are buffers, changed only by ``target_updater.step()``.
     Feed the loss ``[B, T]`` slices (``SequenceReplay.sample()``). ``expert_margin`` /
-    ``expert_weight``: the large-margin loss on demonstration rows (``velcro_rl.demonstrations``).
+    ``expert_weight``: the large-margin loss on demonstration rows (``velcro_rl.training.demonstrations``).
     """
     cfg = cfg or DQNConfig()
     auxiliary, feature_key = None, "q_memory"

@@ -17,9 +17,9 @@ from velcro_rl.modules.layers import reset_parameters
 from velcro_rl.objectives.targets import n_step_td_target
 
 VALID = "valid"
-"""Replay key: bool ``[B, T, 1]``, False on padding steps (see ``velcro_rl.replay``)."""
+"""Replay key: bool ``[B, T, 1]``, False on padding steps (see ``velcro_rl.training.replay``)."""
 EXPERT = "expert"
-"""Demonstration rows' key: bool ``[B, T, 1]``, True on a demonstrator's decision (``velcro_rl.demonstrations``)."""
+"""Demonstration rows' key: bool ``[B, T, 1]``, True on a demonstrator's decision (``velcro_rl.training.demonstrations``)."""
 
 
 def rnn_state_keys(net: nn.Module) -> list[tuple]:
@@ -334,5 +334,5 @@ class SequenceDQNLoss(LossModule):
         if bool((ended & valid & followed).any()):
             raise ValueError(
                 "SequenceDQNLoss: a row contains a truncated episode end before its last valid step; "
-                "rows must not cross episodes (sample with velcro_rl.replay / traj_key slices)."
+                "rows must not cross episodes (sample with velcro_rl.training.replay / traj_key slices)."
             )
