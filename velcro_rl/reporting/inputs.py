@@ -11,6 +11,7 @@ import re
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,28 +25,32 @@ def _is_evaluation(data) -> bool:
     return isinstance(data, dict) and {"summary", "case", "agent"} <= set(data) and "eta" in data["summary"]
 
 
-def find_inputs(paths: Iterable[str | Path]) -> tuple[list[dict], list[Path]]:
-    """Evaluation reports (dicts, each with its ``path``) and training run directories under ``paths``."""
-    evaluations, runs, seen = [], [], set()
+def json_files(paths: Iterable[str | Path]) -> list[tuple[Path, Any]]:
+    """``(file, parsed JSON)`` of every ``.json`` file given or under the folders given, each once;
+    unreadable files are skipped, a missing path raises ``FileNotFoundError``."""
+    found, seen = [], set()
     for raw in paths:
         path = Path(raw)
         if not path.exists():
             raise FileNotFoundError(f"no such file or folder: {path}")
-        files = [path] if path.is_file() else sorted(path.rglob("*.json"))
-        for f in files:
+        for f in [path] if path.is_file() else sorted(path.rglob("*.json")):
             if f.resolve() in seen or f.suffix != ".json":
                 continue
             seen.add(f.resolve())
             try:
-                data = json.loads(f.read_text())
+                found.append((f, json.loads(f.read_text())))
             except (OSError, ValueError):
                 continue
-            if _is_evaluation(data):
-                data["path"] = str(f)
-                evaluations.append(data)
-        dirs = [path] if path.is_dir() else []
-        if path.is_dir():
-            dirs += sorted(p.parent for p in path.rglob("config.yaml"))
+    return found
+
+
+def find_inputs(paths: Iterable[str | Path]) -> tuple[list[dict], list[Path]]:
+    """Evaluation reports (dicts, each with its ``path``) and training run directories under ``paths``."""
+    evaluations = [{**data, "path": str(f)} for f, data in json_files(paths) if _is_evaluation(data)]
+    runs, seen = [], set()
+    for raw in paths:
+        path = Path(raw)
+        dirs = [path, *sorted(p.parent for p in path.rglob("config.yaml"))] if path.is_dir() else []
         for d in dirs:
             if (d / "config.yaml").is_file() and (d / "logs").is_dir() and d.resolve() not in seen:
                 seen.add(d.resolve())
@@ -115,18 +120,9 @@ def find_test_curves(paths: Iterable[str | Path]) -> list[dict]:
     """Checkpoint curves (``studies/learning/checkpoint_curve.py``: test success of a run's
     checkpoints against its training minutes) under ``paths``, each with its ``path`` and ``arm`` (the
     run's label without its ``_s<seed>`` suffix: the runs of one recipe)."""
-    curves, seen = [], set()
-    for raw in paths:
-        path = Path(raw)
-        for f in [path] if path.is_file() else sorted(path.rglob("*.json")) if path.is_dir() else []:
-            if f.resolve() in seen or f.suffix != ".json":
-                continue
-            seen.add(f.resolve())
-            try:
-                data = json.loads(f.read_text())
-            except (OSError, ValueError):
-                continue
-            if isinstance(data, dict) and data.get("study") == "checkpoint_curve" and data.get("curve"):
-                label = str(data.get("label") or Path(data["run"]).name)
-                curves.append({**data, "path": str(f), "arm": re.sub(r"_s\d+$", "", label)})
+    curves = []
+    for f, data in json_files(paths):
+        if isinstance(data, dict) and data.get("study") == "checkpoint_curve" and data.get("curve"):
+            label = str(data.get("label") or Path(data["run"]).name)
+            curves.append({**data, "path": str(f), "arm": re.sub(r"_s\d+$", "", label)})
     return curves
