@@ -117,3 +117,37 @@ def test_without_callbacks_the_run_neither_validates_nor_checkpoints_midway(tmp_
         trainer.close()
     assert summary["last_eval"] is None and summary["counters"]["frames"] == 30
     assert len(list((tmp_path / "checkpoints").glob("step_*"))) == 1  # the final one only
+
+
+def test_keep_best_holds_the_best_validated_policy_beside_the_last(tmp_path):
+    from velcro_rl.training.callbacks import KeepBest, default_callbacks
+    from velcro_rl.utils.checkpoint import latest_checkpoint, load_checkpoint
+
+    cfg = _tiny_cfg(tmp_path, frames=60)
+    cfg["eval"] = {"every_frames": 10, "episodes": 2, "at_end": True}
+    trainer = Trainer(cfg, run_dir=tmp_path)
+    assert any(isinstance(c, KeepBest) for c in trainer.callbacks), "on by default (checkpoint.keep_best)"
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+    evals = [e for e in read_events(tmp_path) if e["event"] == "eval"]
+    assert len(evals) >= 5
+    best_score = max((e["eta"], e["G"]) for e in evals)
+    first_best = next(e["frames"] for e in evals if (e["eta"], e["G"]) == best_score)
+    best = latest_checkpoint(KeepBest.folder(tmp_path))
+    state, _ = load_checkpoint(best)
+    assert state["counters"]["frames"] == first_best and tuple(state["best_score"]) == best_score
+    assert len(list(best.parent.glob("step_*"))) == 1
+    assert not (best / "replay").exists(), "the best checkpoint carries no replay"
+    # a resumed run starts from the saved best score: a worse validation does not replace it
+    resumed = Trainer({"resume": str(tmp_path)}, overrides=["resume=x", "train.total_frames=60"])
+    keeper = next(c for c in resumed.callbacks if isinstance(c, KeepBest))
+    resumed.build()
+    try:
+        keeper.on_train_start(resumed)
+    finally:
+        resumed.close()
+    assert keeper.best == best_score
+    assert not any(isinstance(c, KeepBest) for c in default_callbacks(
+        Trainer({**cfg, "checkpoint": {"keep_best": False}}, run_dir=tmp_path / "other").cfg))

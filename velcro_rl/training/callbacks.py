@@ -11,13 +11,17 @@ order of its ``callbacks`` list:
   final one is the trainer's own);
 - ``on_train_end(trainer, interrupted)`` once, after the loop and before the final checkpoint.
 
-The defaults (:func:`default_callbacks`) are the progress bar, periodic validation and periodic
-checkpoints; pass ``callbacks=[*default_callbacks(cfg), MyCallback()]`` to add one.
+The defaults (:func:`default_callbacks`) are the progress bar, periodic validation, the best
+validated checkpoint and periodic checkpoints; pass ``callbacks=[*default_callbacks(cfg), MyCallback()]``
+to add one.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
+
+from velcro_rl.utils import checkpoint as ckpt_lib
 
 
 class Callback:
@@ -97,6 +101,50 @@ class PeriodicCheckpoint(Callback):
             trainer.save()
 
 
+class KeepBest(Callback):
+    """Keep the best validated policy beside the last: after each validation whose score beats every
+    earlier one, a checkpoint in ``<run_dir>/best`` (the full state but the replay; evaluate it with
+    ``python -m velcro_rl.evaluate checkpoint=<run_dir>/best``). The score is the mean success over the
+    validation envs, ties broken by the mean return; a resumed run starts from the saved best score."""
+
+    def __init__(self):
+        self.best: tuple[float, float] | None = None
+        self.seen_frames: int | None = None
+
+    @staticmethod
+    def folder(run_dir: str | Path) -> Path:
+        """Where a run's best checkpoint lives."""
+        return Path(run_dir) / "best"
+
+    def on_train_start(self, trainer) -> None:
+        self.seen_frames = trainer.counters["last_eval_frames"] if trainer.last_eval is not None else None
+        if ckpt_lib.latest_checkpoint(self.folder(trainer.run_dir)) is not None:
+            state, _ = ckpt_lib.load_checkpoint(self.folder(trainer.run_dir))
+            self.best = tuple(state["best_score"])
+
+    def on_step_end(self, trainer) -> None:
+        self._consider(trainer)
+
+    def on_train_end(self, trainer, interrupted: bool) -> None:
+        self._consider(trainer)
+
+    def _consider(self, trainer) -> None:
+        ev, frames = trainer.last_eval, trainer.counters["last_eval_frames"]
+        if ev is None or frames == self.seen_frames:
+            return
+        self.seen_frames = frames
+        envs = list((ev.get("envs") or {ev["env"]: ev}).values())
+        score = (sum(s["eta"] for s in envs) / len(envs), sum(s["G"] for s in envs) / len(envs))
+        if self.best is not None and score <= self.best:
+            return
+        self.best = score
+        path = ckpt_lib.save_checkpoint(self.folder(trainer.run_dir), frames,
+                                        {**trainer.state_dict(), "best_score": list(score)}, keep=1)
+        trainer.events.write("best", path=str(path), frames=frames, eta=score[0], G=score[1])
+
+
 def default_callbacks(cfg) -> list[Callback]:
-    """The run's standard extensions: the progress bar (``train.progress``), validation, checkpoints."""
-    return [*([ProgressBar()] if cfg.train.progress else []), PeriodicValidation(), PeriodicCheckpoint()]
+    """The run's standard extensions: the progress bar (``train.progress``), validation, the best
+    validated checkpoint (``checkpoint.keep_best``), periodic checkpoints."""
+    return [*([ProgressBar()] if cfg.train.progress else []), PeriodicValidation(),
+            *([KeepBest()] if cfg.checkpoint.keep_best else []), PeriodicCheckpoint()]

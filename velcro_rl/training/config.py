@@ -163,12 +163,15 @@ class CheckpointConfig:
         every_minutes: also checkpoint when this much wall time passed since the last one.
         keep: complete checkpoints kept in ``<run_dir>/checkpoints``.
         save_replay: include the replay buffer (needed for an exact resume).
+        keep_best: also keep the best validated policy so far in ``<run_dir>/best`` (a checkpoint
+            without the replay), scored by the mean validation success over ``eval.envs``.
     """
 
     every_frames: int = 5_000
     every_minutes: Optional[float] = 10.0
     keep: int = 2
     save_replay: bool = True
+    keep_best: bool = True
 
 
 @dataclass
