@@ -9,7 +9,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from velcro_rl.baselines import estimator_data as data_lib
+from velcro_rl.baselines.estimators import tactile_data as data_lib
 from velcro_rl.baselines.estimators.tactile import BoundaryEstimator, FEATURES, load_estimator
 from velcro_rl.baselines.tactile_greedy import TactileGreedy
 from velcro_rl.baselines.train_estimator import EstimatorAppConfig, FitConfig, fit_estimator
