@@ -16,7 +16,10 @@ Surface kinds (strip frame, arc length ``s`` along the strip):
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -208,3 +211,33 @@ def geometry_to_dict(geometry: Any) -> Any:
     if isinstance(geometry, (str, int, float, bool)) or geometry is None:
         return geometry
     return repr(geometry)
+
+
+def geometries_from_json(path: str | os.PathLike) -> list[Geometry]:
+    """The geometries of a JSON file: a list of objects with the fields of :class:`Geometry`
+    (``kind``, ``offset``, ``euler``, ``radius``, ``edge``; omitted ones take their defaults), e.g.
+    ``[{"kind": "cylinder", "offset": [0.1, 0, 0], "euler": [0.2, -0.3, 1.0], "radius": 0.8}]``.
+
+    Raises:
+        ValueError: the file is not such a list, or an entry has an unknown or invalid field; the
+            message names the file, the entry's index and the field.
+    """
+    try:
+        entries = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path}: cannot read a JSON list of geometries: {err}") from err
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f"{path}: expected a non-empty JSON list of geometries, got {type(entries).__name__}")
+    fields = {f.name for f in dataclasses.fields(Geometry)}
+    out = []
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise ValueError(f"{path}: entry {i} must be an object with fields {sorted(fields)}, got {entry!r}")
+        unknown = sorted(set(entry) - fields)
+        if unknown:
+            raise ValueError(f"{path}: entry {i} has unknown field(s) {unknown}; the fields are {sorted(fields)}")
+        try:
+            out.append(Geometry(**entry))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: entry {i}: {err}") from None
+    return out

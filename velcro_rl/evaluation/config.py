@@ -47,6 +47,9 @@ class EvaluateConfig:
             ``agent=vision_greedy`` the estimator file (default: the shipped
             ``pretrained/tactile_estimator.pt`` / ``pretrained/vision_estimator.pt``).
         case: test case (1, 2 or 3): ``velcro_rl.envs.test_set(case)``.
+        geometries: instead of a test case, a JSON file of explicit geometries: a list of objects with
+            the fields of :class:`velcro_rl.envs.Geometry` (``kind``, ``offset``, ``euler``, ``radius``);
+            a bad entry is refused naming its index and field. The report's ``case`` is then null.
         episodes: evaluate the first N geometries of the set (``None``: all).
         workers: parallel worker processes.
         output: JSON file to write; default ``<run_dir>/eval/case<case>.json`` for a checkpoint,
@@ -64,6 +67,7 @@ class EvaluateConfig:
     agent: Optional[AgentConfig] = None
     env: EnvConfig = field(default_factory=EnvConfig)
     case: int = 1
+    geometries: Optional[str] = None
     episodes: Optional[int] = None
     workers: int = 1
     output: Optional[str] = None

@@ -32,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from velcro_rl.baselines.estimators.tactile import load_estimator
 from velcro_rl.baselines.tactile_greedy import DEFAULT_ESTIMATOR
 from velcro_rl.envs import test_set
+from velcro_rl.envs.geometry import geometries_from_json
 from velcro_rl.envs.loaders import resolve_loader
 from velcro_rl.envs.torchrl_env import EnvConfig
 from velcro_rl.evaluation.config import BASELINE_AGENTS, ESTIMATOR_AGENTS, EvaluateConfig
@@ -191,11 +192,20 @@ def test_geometries(case: int, episodes: int | None = None) -> list:
 test_geometries.__test__ = False  # not a pytest test
 
 
-def _video_targets(cfg, count: int, default_dir: Path, label: str) -> dict:
-    """``{episode index: (path, title)}`` for the first ``cfg.video`` episodes."""
+def _video_targets(cfg, count: int, default_dir: Path, label: str, set_name: str) -> dict:
+    """``{episode index: (path, title)}`` for the first ``cfg.video`` episodes of the set ``set_name``."""
     folder = Path(cfg.video_dir) if cfg.video_dir else default_dir
-    return {i: (folder / f"case{int(cfg.case)}_episode{i:03d}.mp4", f"{label}  case {int(cfg.case)}  episode {i}")
+    return {i: (folder / f"{set_name}_episode{i:03d}.mp4", f"{label}  {set_name}  episode {i}")
             for i in range(min(int(cfg.video), count))}
+
+
+def _geometry_set(cfg) -> tuple[list, str]:
+    """``(geometries, set name)``: the first ``cfg.episodes`` of the ``cfg.geometries`` file (named by
+    its stem), else of test case ``cfg.case`` (``case<n>``)."""
+    if cfg.geometries:
+        geometries = geometries_from_json(cfg.geometries)
+        return (geometries if cfg.episodes is None else geometries[: int(cfg.episodes)]), Path(cfg.geometries).stem
+    return test_geometries(cfg.case, cfg.episodes), f"case{int(cfg.case)}"
 
 
 def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict:
@@ -215,20 +225,20 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
         raise ValueError("episodes must be >= 1 (or null for the whole set)")
     if int(cfg.video) < 0:
         raise ValueError("video must be >= 0 (the number of episodes to record)")
-    geometries = test_geometries(cfg.case, cfg.episodes)
+    geometries, set_name = _geometry_set(cfg)
     t0 = time.monotonic()
     if cfg.checkpoint and not baseline:
         ckpt = latest_checkpoint(cfg.checkpoint)
         run_dir = ckpt.parent.parent if ckpt is not None else Path(cfg.checkpoint)
-        videos = _video_targets(cfg, len(geometries), run_dir / "videos", Path(cfg.checkpoint).name)
+        videos = _video_targets(cfg, len(geometries), run_dir / "videos", Path(cfg.checkpoint).name, set_name)
         results, info = evaluate_checkpoint(
             cfg.checkpoint, geometries, workers=cfg.workers, seed=cfg.seed,
             env_factory=cfg.env_factory, progress=cfg.progress, videos=videos,
         )
-        default_out = Path(info["checkpoint"]).parent.parent / "eval" / f"case{cfg.case}.json"
+        default_out = Path(info["checkpoint"]).parent.parent / "eval" / f"{set_name}.json"
     else:
         name = cfg.agent.name
-        videos = _video_targets(cfg, len(geometries), Path(output_dir or os.getcwd()) / "videos", name)
+        videos = _video_targets(cfg, len(geometries), Path(output_dir or os.getcwd()) / "videos", name, set_name)
         task_kwargs = OmegaConf.to_container(cfg.env.task_kwargs, resolve=True)
         results = evaluate_baseline(
             name, geometries, workers=cfg.workers, seed=cfg.seed, env_factory=cfg.env_factory,
@@ -238,12 +248,13 @@ def run(cfg: DictConfig | EvaluateConfig, output_dir: str | None = None) -> dict
         info = {"agent": name, "task_kwargs": task_kwargs}
         if name in ESTIMATOR_AGENTS:
             info["estimator"] = str(estimator_file(name, cfg.checkpoint))
-        default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_case{cfg.case}.json"
+        default_out = Path(output_dir or os.getcwd()) / f"eval_{name}_{set_name}.json"
     seconds = time.monotonic() - t0
     summary = summarize(results)
     report = {
         **info,
-        "case": int(cfg.case),
+        "case": None if cfg.geometries else int(cfg.case),  # explicit geometries are no test case
+        **({"geometries": str(cfg.geometries)} if cfg.geometries else {}),
         "episodes_requested": cfg.episodes,
         "seed": int(cfg.seed),
         "workers": int(cfg.workers),

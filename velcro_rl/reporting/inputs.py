@@ -22,7 +22,9 @@ CASES = (1, 2, 3)
 
 
 def _is_evaluation(data) -> bool:
-    return isinstance(data, dict) and {"summary", "case", "agent"} <= set(data) and "eta" in data["summary"]
+    # a report on explicit geometries (case null) is no test-case evaluation: it has no Table I cell
+    return (isinstance(data, dict) and {"summary", "case", "agent"} <= set(data) and data["case"] is not None
+            and "eta" in data["summary"])
 
 
 def json_files(paths: Iterable[str | Path]) -> list[tuple[Path, Any]]:
