@@ -413,3 +413,32 @@ def test_value_calibration_compares_q_with_the_returns_of_a_real_checkpoint(tmp_
     reward = storage["next", "reward"].reshape(-1).numpy()[rows]
     assert row["mean_reward_per_decision"] == pytest.approx(float(reward.mean()), rel=1e-5)
     assert json.loads(out.read_text())["runs"][0]["decisions"] == len(rows)
+
+
+def test_checkpoint_curve_evaluates_every_checkpoint_once(tmp_path, monkeypatch):
+    """studies/learning/checkpoint_curve.py: one point per checkpoint (its minutes, decisions and
+    greedy success per case, every episode's outcome), and a second call evaluates nothing again."""
+    _add_script_dirs()
+    sys.path.insert(0, str(REPO / "tests"))
+    import checkpoint_curve as cc
+    from test_resume import _tiny_cfg
+
+    from velcro_rl.training.trainer import Trainer
+
+    cfg = _tiny_cfg(tmp_path / "run", frames=30)
+    cfg["checkpoint"] = {"every_frames": 10, "keep": 10}
+    trainer = Trainer(cfg, run_dir=tmp_path / "run")
+    try:
+        trainer.run()
+    finally:
+        trainer.close()
+    out = tmp_path / "curve.json"
+    first = cc.main([str(tmp_path / "run"), "--out", str(out), "--cases", "1", "--episodes", "2"])
+    assert [p["decisions"] for p in first["curve"]] == [10, 20, 30]
+    saved = json.loads(out.read_text())
+    assert all(len(p["cases"]["1"]["success"]) == 2 for p in saved["points"])
+    assert [p["cases"]["1"]["eta"] for p in saved["points"]] == [c["eta_case1"] for c in first["curve"]]
+    calls = []
+    monkeypatch.setattr(cc, "evaluate_point", lambda *a, **k: calls.append(a))
+    again = cc.main([str(tmp_path / "run"), "--out", str(out), "--cases", "1", "--episodes", "2"])
+    assert calls == [] and again["curve"] == first["curve"]

@@ -67,6 +67,19 @@ def main(argv=None) -> dict:
         old = json.loads(args.out.read_text())
         if old.get("cases") == args.cases and old.get("episodes") == args.episodes:
             done = {p["checkpoint"]: p for p in old.get("points", [])}
+    config = (args.run_dir / "config.yaml").read_text() if (args.run_dir / "config.yaml").is_file() else None
+
+    def write(points: list[dict], emit: bool) -> dict:
+        result = {"study": "checkpoint_curve", "run": str(args.run_dir), "label": args.label or args.run_dir.name,
+                  "cases": args.cases, "episodes": args.episodes,
+                  "curve": [{"minutes": round(p["minutes"], 2), "decisions": p["decisions"],
+                             **{f"eta_case{c}": p["cases"][str(c)]["eta"] for c in args.cases}} for p in points]}
+        if emit:
+            return save_and_emit(args.out, result, points=points, config_yaml=config, machine=machine_info())
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({**result, "points": points, "config_yaml": config}, indent=1))
+        return result
+
     points = []
     for ckpt in complete_checkpoints(args.run_dir):
         if ckpt.name not in done:
@@ -75,14 +88,9 @@ def main(argv=None) -> dict:
             except CheckpointError as err:  # pruned or torn while we read it: skip, say so
                 print(f"skipped {ckpt}: {err}", file=sys.stderr)
                 continue
+            write([*points, done[ckpt.name]], emit=False)  # a cut run keeps every finished point
         points.append(done[ckpt.name])
-    config = (args.run_dir / "config.yaml").read_text() if (args.run_dir / "config.yaml").is_file() else None
-    result = {"study": "checkpoint_curve", "run": str(args.run_dir), "label": args.label or args.run_dir.name,
-              "cases": args.cases, "episodes": args.episodes,
-              "curve": [{"minutes": round(p["minutes"], 2), "decisions": p["decisions"],
-                         **{f"eta_case{c}": p["cases"][str(c)]["eta"] for c in args.cases}} for p in points]}
-    return save_and_emit(args.out, result, points=points, config_yaml=config, machine=machine_info())
-
+    return write(points, emit=True)
 
 if __name__ == "__main__":
     main()
