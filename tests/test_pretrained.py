@@ -65,3 +65,16 @@ def test_bad_agents_are_named(tmp_path):
     (tmp_path / "broken" / "checkpoints").mkdir(parents=True)
     with pytest.raises(CheckpointError):
         pretrained.load(tmp_path / "broken")
+
+
+def test_the_best_validated_policy_of_a_real_run_exports_too(trained_run, tmp_path):
+    """KeepBest on the real simulator: the run's final validation is its best so far, kept in
+    <run>/best, and that folder exports to an agent like the run itself."""
+    from velcro_rl.training.callbacks import KeepBest
+
+    best, _ = load_checkpoint(KeepBest.folder(trained_run))
+    last, _ = load_checkpoint(trained_run)
+    assert best["counters"]["frames"] == last["last_eval"]["frames"] == 20
+    assert tuple(best["best_score"]) == (last["last_eval"]["eta"], last["last_eval"]["G"])
+    agent = pretrained.load(pretrained.export(KeepBest.folder(trained_run), tmp_path / "best_agent"))
+    assert agent.info["counters"]["frames"] == 20
