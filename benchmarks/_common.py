@@ -172,6 +172,18 @@ def straight_pull(physics, direction, delta: float, nsteps: int, max_primitives:
             "p90_force": float(np.percentile(np.concatenate(forces), 90)) if forces and sum(map(len, forces)) else 0.0}
 
 
+def sign_test_p(a_only: int, b_only: int) -> float:
+    """Exact two-sided sign test (McNemar's exact test) on paired outcomes: ``a_only`` episodes only
+    A succeeded on, ``b_only`` only B; 1.0 when there is no discordant pair."""
+    discordant = a_only + b_only
+    if not discordant:
+        return 1.0
+    import math
+
+    tail = sum(math.comb(discordant, k) for k in range(min(a_only, b_only) + 1)) / 2.0 ** discordant
+    return min(1.0, 2.0 * tail)
+
+
 def jsonable(o):
     """``o`` with numpy types converted and non-finite floats replaced by None (strict JSON)."""
     if isinstance(o, dict):

@@ -442,3 +442,25 @@ def test_checkpoint_curve_evaluates_every_checkpoint_once(tmp_path, monkeypatch)
     monkeypatch.setattr(cc, "evaluate_point", lambda *a, **k: calls.append(a))
     again = cc.main([str(tmp_path / "run"), "--out", str(out), "--cases", "1", "--episodes", "2"])
     assert calls == [] and again["curve"] == first["curve"]
+
+
+def test_compare_arms_pairs_the_same_seed_and_geometries(tmp_path):
+    """studies/learning/compare_arms.py: arm A against arm B per seed and mark, episode by episode."""
+    _add_script_dirs()
+    import compare_arms
+
+    def write(label, successes):
+        points = [{"checkpoint": f"step_{i}", "minutes": 15.0 * (i + 1), "decisions": 1000 * (i + 1),
+                   "cases": {"2": {"eta": sum(s) / len(s), "success": s}}} for i, s in enumerate(successes)]
+        (tmp_path / f"{label}.json").write_text(json.dumps({"study": "checkpoint_curve", "label": label,
+                                                            "points": points, "curve": [{}] * len(points)}))
+
+    write("base_s0", [[True, False, False, False], [True, True, False, False]])
+    write("fast_s0", [[True, True, True, True], [True, True, True, False]])
+    write("fast_s1", [[True, True, True, True]])  # no base run of seed 1: not compared
+    out = compare_arms.main(["base", "fast", "--dir", str(tmp_path)])
+    assert out["seeds"] == [0]
+    first, second = out["rows"]["0"]
+    assert (first["both"], first["a_only"], first["b_only"], first["neither"]) == (1, 0, 3, 0)
+    assert first["sign_test_p"] == 0.25  # 3 discordant pairs, all one way: 2 * (1/2)^3
+    assert (second["a_only"], second["b_only"], second["eta"]) == (0, 1, [0.5, 0.75])

@@ -20,13 +20,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 from pathlib import Path
 
 import sys
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))  # the shared script helpers (_common.py)
-from _common import REPO, emit_json, save_and_emit
+from _common import REPO, emit_json, save_and_emit, sign_test_p
 
 EVAL_FILE = re.compile(r"^(?P<name>.+)_multistep_(?P<obs>full|no_force)_case2\.json$")
 # the protocol's own settings, not a change: left out of the overrides column
@@ -57,11 +56,9 @@ def paired_outcomes(full_episodes: list[dict], no_force_episodes: list[dict]) ->
     pairs = [(bool(a["success"]), bool(b["success"])) for a, b in zip(full_episodes, no_force_episodes)]
     full_only = sum(a and not b for a, b in pairs)
     no_force_only = sum(b and not a for a, b in pairs)
-    discordant = full_only + no_force_only
-    tail = sum(math.comb(discordant, k) for k in range(min(full_only, no_force_only) + 1)) / 2.0 ** discordant
     return {"episodes": len(pairs), "both": sum(a and b for a, b in pairs), "full_only": full_only,
             "no_force_only": no_force_only, "neither": sum(not (a or b) for a, b in pairs),
-            "sign_test_p": min(1.0, 2.0 * tail) if discordant else 1.0}
+            "sign_test_p": sign_test_p(full_only, no_force_only)}
 
 
 def run_row(name: str, files: dict[str, Path], folder: Path) -> dict:
