@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from velcro_rl.evaluation.metrics import PEELED_BIN_LABELS
+from velcro_rl.reporting import paper
 from velcro_rl.reporting.inputs import CASES
 from velcro_rl.reporting.tables import table1_rows
 from velcro_rl.training.logger import read_csv_scalars
@@ -143,6 +144,9 @@ def checkpoint_success_figure(curves: Sequence[dict], path: Path) -> Path:
             mean_x = [np.mean([r["curve"][i]["minutes"] for r in runs]) for i in range(n)]
             mean_y = [100 * np.mean([r["curve"][i].get(key, np.nan) for r in runs]) for i in range(n)]
             ax.plot(mean_x, mean_y, lw=2.2, color=color, label=f"{arm} ({len(runs)} run{'s' if len(runs) > 1 else ''})")
+        target = paper.TABLE1["multistep/full"].get(int(case))
+        if target is not None:
+            ax.axhline(100 * target[0], color="0.4", ls="--", lw=1, label="the paper's multi-step DRQN")
         ax.set_title(f"test case {case}, first {runs[0]['episodes']} geometries")
         ax.set_xlabel("training wall time (min)")
         ax.grid(alpha=0.3)
