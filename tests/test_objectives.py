@@ -10,7 +10,16 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from velcro_rl.modules import QNetConfig, build_q_network
-from velcro_rl.objectives import DQNConfig, SequenceDQNLoss, make_loss, n_step_td_target, td_target
+from velcro_rl.objectives import (
+    DQNConfig,
+    SequenceDQNLoss,
+    complete_target_mask,
+    make_loss,
+    n_step_td_target,
+    signed_hyperbolic,
+    signed_parabolic,
+    td_target,
+)
 
 torch.set_num_threads(1)
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater:UserWarning")
@@ -426,6 +435,75 @@ def test_one_step_of_n_step_targets_is_the_td_target():
     torch.testing.assert_close(long[1, 0], by_hand)
     with pytest.raises(ValueError, match="n_step"):
         DQNConfig(n_step=0)
+
+
+def test_complete_targets_train_only_targets_the_slice_end_did_not_cut():
+    """hand_batch, 2-step targets: rows 0 and 1 end their episodes (every target complete); row 2's
+    second step has one decision ahead and no episode end, so only the tail completes row 2's first."""
+    plain, full = hand_batch(), hand_batch()
+    SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, n_step=2)(plain)
+    out = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, n_step=2, complete_targets=True)(full)
+    trained = full["td_error"][..., 0] > 0
+    expected = torch.tensor([[True, True, True], [True, True, True], [True, False, False]])
+    assert torch.equal(trained, expected & (plain["td_error"][..., 0] > 0))
+    assert plain["td_error"][2, 1, 0] > 0  # the cut target that complete_targets drops
+    torch.testing.assert_close(full["td_target"], plain["td_target"])  # the targets are the same ...
+    sq = (plain["q_value"] - plain["td_target"]) ** 2
+    torch.testing.assert_close(out["loss"], sq[expected].mean())  # ... the loss is over the complete ones
+
+
+def test_complete_target_mask_counts_decisions_ahead_and_episode_ends():
+    valid = torch.tensor([[1, 1, 1, 1, 1, 1], [1, 1, 1, 0, 0, 0], [1, 1, 1, 1, 1, 1]]).bool()
+    ended = torch.tensor([[0, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 1]]).bool()
+    mask = complete_target_mask(valid, ended, 4)
+    assert mask.tolist() == [[True, True, True, False, False, False], [True, True, True, False, False, False],
+                             [True] * 6]
+    assert complete_target_mask(valid, ended, 1).tolist() == valid.tolist()
+    # slices too short to hold one complete target are refused, not trained on episode ends only
+    with pytest.raises(ValueError, match="complete_targets with n_step=4 needs slices"):
+        SequenceDQNLoss(linear_q(torch.eye(6)), n_step=4, complete_targets=True)(hand_batch())
+
+
+def test_signed_hyperbolic_is_inverted_by_signed_parabolic():
+    x = torch.linspace(-300.0, 300.0, 2001, dtype=torch.float64)
+    torch.testing.assert_close(signed_parabolic(signed_hyperbolic(x)), x)
+    assert float(signed_hyperbolic(torch.tensor(70.0))) == pytest.approx(7.496, abs=1e-3)  # Q ~ 70 -> ~7.5
+    assert torch.all(torch.diff(signed_hyperbolic(x)) > 0)  # increasing: the greedy action is unchanged
+
+
+def test_value_rescale_fits_h_of_the_return_bootstrapped_from_h_inverse():
+    """hand_batch, 1-step: the network's values are read as h(Q); the target is h(r + g^k h^-1(V'))."""
+    td = hand_batch()
+    out = SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5, value_rescale=True)(td)
+    h_inv = signed_parabolic
+    v00 = h_inv(torch.tensor(2.0))  # row 0, t = 0: next obs e(0, 2), max = 2
+    torch.testing.assert_close(td["td_target"][0, 0, 0], 1 + 0.5 * v00)  # return units
+    torch.testing.assert_close(td["q_value"][0, 0, 0], h_inv(torch.tensor(1.0)), rtol=1e-4, atol=1e-4)  # h(Q) = 1
+    fitted = signed_hyperbolic(td["td_target"])
+    q_h = signed_hyperbolic(td["q_value"])
+    m = td["valid"]
+    torch.testing.assert_close(out["loss"], ((q_h - fitted) ** 2)[m].mean(), rtol=1e-4, atol=1e-5)
+    plain = hand_batch()
+    SequenceDQNLoss(linear_q(torch.eye(6)), gamma=0.5)(plain)
+    assert (plain["td_target"] - td["td_target"])[m].abs().max() > 0.1  # the option changes the targets
+
+
+def test_make_loss_passes_the_target_options_and_trains_with_them():
+    torch.manual_seed(0)
+    q = small_q()
+    data, _, _ = collected_episode(q, B=4, T=8, seed=3)
+    loss, updater = make_loss(q, DQNConfig(n_step=3, complete_targets=True, value_rescale=True, hard_period=10_000))
+    assert loss.complete_targets and loss.value_rescale and loss.n_step == 3
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(40):
+        out = loss(data.clone())
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        updater.step()
+        losses.append(out["loss"].item())
+    assert losses[-1] < 0.3 * losses[0]
 
 
 def _with_boundary(data: TensorDict, seed: int = 0) -> TensorDict:

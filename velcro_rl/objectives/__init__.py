@@ -1,7 +1,8 @@
 """Objectives for velcro-rl: double DQN on recurrent ``[B, T]`` slices with macro-step discounting.
 
 Public API: :class:`DQNConfig`, :func:`make_loss`, :func:`make_target_updater`,
-:class:`SequenceDQNLoss`, :func:`td_target`, :func:`n_step_td_target`, :func:`macro_step_discount`.
+:class:`SequenceDQNLoss`, :func:`td_target`, :func:`n_step_td_target`, :func:`macro_step_discount`,
+:func:`complete_target_mask`, :func:`signed_hyperbolic` and its inverse :func:`signed_parabolic`.
 
 Typical wiring (modules -> env -> collector -> replay -> loss)::
 
@@ -27,17 +28,27 @@ update counter), ``eps.state_dict()`` and ``rb.dumps(dir)``.
 from velcro_rl.objectives.config import DQNConfig
 from velcro_rl.objectives.factory import make_loss, make_target_updater
 from velcro_rl.objectives.sequence_dqn import VALID, SequenceDQNLoss, observation_keys, rnn_state_keys
-from velcro_rl.objectives.targets import macro_step_discount, n_step_td_target, td_target
+from velcro_rl.objectives.targets import (
+    complete_target_mask,
+    macro_step_discount,
+    n_step_td_target,
+    signed_hyperbolic,
+    signed_parabolic,
+    td_target,
+)
 
 __all__ = [
     "VALID",
     "DQNConfig",
     "SequenceDQNLoss",
+    "complete_target_mask",
     "macro_step_discount",
     "make_loss",
     "make_target_updater",
     "n_step_td_target",
     "observation_keys",
     "rnn_state_keys",
+    "signed_hyperbolic",
+    "signed_parabolic",
     "td_target",
 ]

@@ -35,6 +35,14 @@ class DQNConfig:
         n_step: decisions of one sampled slice summed before bootstrapping (1 = one-step TD). A
             1-step target moves a reward back one decision per target copy: with ``hard_period`` 250
             and ~10k updates an hour, ~40 decisions, short of an 80-decision peel.
+        complete_targets: train only positions whose ``n_step`` target is complete (``n_step``
+            decisions ahead inside the slice, or the episode's end): the slice's last ``n_step - 1``
+            decisions only complete the targets (the default cuts them short there: with slices of 4
+            and ``n_step`` 4 the mean target spans 2.5 decisions). Sample longer slices with it
+            (``replay.slice_len`` >= ``burn_in + n_step``; e.g. 16 + 3 tail).
+        value_rescale: fit ``h(Q)`` with R2D2's invertible ``h(x) = sign(x)(sqrt(|x|+1)-1) + 1e-3 x``
+            instead of ``Q`` (returns of ~70 hooks become ~7.5), so TD errors and gradients shrink by
+            about ten and a gradient clip can be rarely active instead of clipping every update.
         aux_boundary_weight: weight of an auxiliary loss that regresses the true peeling boundary
             (normal, direction, point: privileged, seen only in training) from the decision LSTM's
             output (``velcro_rl.objectives.boundary_aux``). 0 = off (the paper). The trainer then makes
@@ -50,6 +58,8 @@ class DQNConfig:
     clipped_double_q: bool = False
     loss: str = "l2"
     n_step: int = 1
+    complete_targets: bool = False
+    value_rescale: bool = False
     aux_boundary_weight: float = 0.0
 
     def __post_init__(self) -> None:

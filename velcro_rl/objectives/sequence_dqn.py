@@ -14,7 +14,12 @@ from torchrl.modules import GRUModule, LSTMModule
 from torchrl.objectives import LossModule
 
 from velcro_rl.modules.layers import reset_parameters
-from velcro_rl.objectives.targets import n_step_td_target
+from velcro_rl.objectives.targets import (
+    complete_target_mask,
+    n_step_td_target,
+    signed_hyperbolic,
+    signed_parabolic,
+)
 
 VALID = "valid"
 """Replay key: bool ``[B, T, 1]``, False on padding steps (see ``velcro_rl.training.replay``)."""
@@ -55,6 +60,13 @@ class SequenceDQNLoss(LossModule):
       (1 if absent), ``a* = argmax Q_online(s')`` (double DQN) or ``argmax Q_target(s')``.
       Truncation does not cut bootstrapping. With ``n_step > 1`` the rewards of up to ``n_step``
       decisions of the same row are summed (discounted by their own ``gamma**k``) before bootstrapping.
+    * ``complete_targets``: only positions whose ``n_step`` target is complete (``n_step`` decisions
+      ahead inside the slice, or the episode's end) enter the loss; the slice's last ``n_step - 1``
+      decisions are then the targets' tail, so no target is cut short by the slice's end.
+    * ``value_rescale``: the network learns ``h(Q)`` with R2D2's ``h(x) = sign(x)(sqrt(|x|+1)-1) +
+      1e-3 x``; targets are ``h(G)`` with ``G`` the n-step return bootstrapped from ``h^-1`` of the
+      target network's value. Greedy actions are unchanged (``h`` is increasing); the returned
+      ``"q_value"`` / ``"target_value"`` diagnostics are in return units (``h^-1`` applied).
     * ``burn_in`` (recurrent nets only): in rows that start mid-episode, the first ``burn_in`` steps
       only warm up the stored (possibly stale) state: no loss, no gradient (R2D2). Rows that start an
       episode (``is_init`` at step 0) have an exact initial state and are trained on every step, so
@@ -87,6 +99,7 @@ class SequenceDQNLoss(LossModule):
         double_dqn, burn_in, clipped_double_q: see :class:`~velcro_rl.objectives.DQNConfig`.
         loss_function: ``"l2"`` (the mean of the targets) or ``"huber"`` (see ``DQNConfig.loss``).
         n_step: decisions summed before bootstrapping, inside the slice (``n_step_td_target``).
+        complete_targets, value_rescale: see above and :class:`~velcro_rl.objectives.DQNConfig`.
         value_network2: second network for ``clipped_double_q`` (default: a re-initialised deep copy).
         auxiliary: optional boundary-prediction head and loss (its parameters are this module's).
         expert_margin, expert_weight: the large-margin loss on demonstration decisions (see above).
@@ -125,6 +138,8 @@ class SequenceDQNLoss(LossModule):
         loss_function: str = "l2",
         value_network2: TensorDictModule | None = None,
         n_step: int = 1,
+        complete_targets: bool = False,
+        value_rescale: bool = False,
         auxiliary: nn.Module | None = None,
         feature_key: str = "q_memory",
         expert_margin: float = 1.0,
@@ -146,6 +161,8 @@ class SequenceDQNLoss(LossModule):
         if int(n_step) < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
         self.n_step = int(n_step)
+        self.complete_targets = bool(complete_targets)
+        self.value_rescale = bool(value_rescale)
         self.auxiliary = auxiliary
         self.feature_key = feature_key
         self.register_buffer("gamma", torch.tensor(float(gamma)))
@@ -242,6 +259,11 @@ class SequenceDQNLoss(LossModule):
         B, T = td.shape
         if self.burn_in >= T:
             raise ValueError(f"burn_in ({self.burn_in}) must be smaller than the slice length ({T})")
+        if self.complete_targets and T - self._burn_in < self.n_step:
+            raise ValueError(
+                f"complete_targets with n_step={self.n_step} needs slices of at least burn_in + n_step = "
+                f"{self._burn_in + self.n_step} decisions, got {T}: only episode ends would be trained"
+            )
         keys = self.tensor_keys
         reward = td.get(("next", keys.reward))
         valid = td.get(keys.valid, None)
@@ -268,9 +290,14 @@ class SequenceDQNLoss(LossModule):
             a_star = selector.argmax(-1, keepdim=True)
             next_values.append(q_tgt[:, 1:].gather(-1, a_star))
         next_value = torch.stack(next_values, 0).min(0).values
-        target = n_step_td_target(reward, terminated, macro, next_value, valid, self.gamma, self.n_step).detach()
+        if self.value_rescale:
+            next_value = signed_parabolic(next_value)
+        returns = n_step_td_target(reward, terminated, macro, next_value, valid, self.gamma, self.n_step).detach()
+        target = signed_hyperbolic(returns) if self.value_rescale else returns  # what the network fits
 
         mask = valid.clone()
+        if self.complete_targets:
+            mask &= complete_target_mask(valid, self._episode_ends(td, terminated), self.n_step)
         if self._burn_in:
             # burn-in only where the stored state may be stale: rows that start mid-episode
             starts_episode = td.get(keys.is_init).reshape(B, T)[:, 0]
@@ -300,14 +327,16 @@ class SequenceDQNLoss(LossModule):
             extra.update({k: torch.tensor(v) for k, v in errors.items()})
         delta = (chosen[0] - target).detach()
         td.set(keys.priority, delta.abs() * mask)
-        td.set("td_target", target)
-        td.set("q_value", chosen[0].detach())
+        # the diagnostics in return units (td_error stays the fitted one, as priorities use it)
+        q_chosen = signed_parabolic(chosen[0].detach()) if self.value_rescale else chosen[0].detach()
+        td.set("td_target", returns)
+        td.set("q_value", q_chosen)
         return TensorDict(
             {
                 "loss": loss,
                 "td_error": ((delta.abs() * mask).sum() / denom),
-                "q_value": ((chosen[0].detach() * mask).sum() / denom),
-                "target_value": ((target * mask).sum() / denom),
+                "q_value": ((q_chosen * mask).sum() / denom),
+                "target_value": ((returns * mask).sum() / denom),
                 **extra,
             },
             batch_size=[],
@@ -322,6 +351,16 @@ class SequenceDQNLoss(LossModule):
         elem = (q + margins).max(-1).values - q_expert
         agree = (q.argmax(-1) == action.argmax(-1)) & expert
         return (elem * expert).sum() / n, (agree.sum() / n).detach()
+
+    def _episode_ends(self, td: TensorDictBase, terminated: torch.Tensor) -> torch.Tensor:
+        """``[B, T]`` bool: the step ends its episode (terminated, truncated or done)."""
+        B, T = td.shape
+        ended = terminated.reshape(B, T).bool()
+        for key in (self.tensor_keys.truncated, self.tensor_keys.done):
+            flag = td.get(("next", key), None)
+            if flag is not None:
+                ended = ended | flag.reshape(B, T).bool()
+        return ended
 
     def _check_rows(self, td: TensorDictBase, valid: torch.Tensor, terminated: torch.Tensor) -> None:
         done = td.get(("next", self.tensor_keys.done), None)

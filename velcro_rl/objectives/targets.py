@@ -72,3 +72,36 @@ def n_step_td_target(
         product = torch.where(include, product * ahead(discount, j, 0.0), product)
         bootstrap = torch.where(include, product * ahead(next_value, j, 0.0), bootstrap)
     return total + bootstrap
+
+
+def complete_target_mask(valid: torch.Tensor, ended: torch.Tensor, n_step: int) -> torch.Tensor:
+    """Positions of a ``[B, T]`` slice whose ``n_step`` target is complete.
+
+    A target is complete when ``n_step`` valid decisions lie ahead of it inside the row, or when the
+    row's valid steps end with its episode (``ended``: terminated or truncated at that step), so that
+    the sum stops where the episode stops. Elsewhere the slice's end cut it short (
+    :func:`n_step_td_target` then bootstraps early). With the mask as the loss's, the slice's last
+    ``n_step - 1`` decisions serve only as the targets' tail (R2D2 samples sequences so, for the same
+    reason). ``valid`` / ``ended``: bool ``[B, T]`` or ``[B, T, 1]``; returns bool ``[B, T]``.
+    """
+    valid = valid.reshape(valid.shape[0], -1).bool()
+    ended = ended.reshape(valid.shape).bool() & valid
+    # valid steps from t to the row's end (rows are valid then padding: a suffix count is enough)
+    ahead = valid.flip(1).cumsum(1).flip(1)
+    row_ends_episode = ended.any(dim=1, keepdim=True)
+    return valid & ((ahead >= int(n_step)) | row_ends_episode)
+
+
+def signed_hyperbolic(x: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+    """R2D2's value rescaling ``h(x) = sign(x)(sqrt(|x| + 1) - 1) + eps x`` (Kapturowski et al. 2019).
+
+    It compresses returns of tens of hooks to single figures while staying invertible
+    (:func:`signed_parabolic`), so a Q-network learns ``h(Q)`` and the greedy action is unchanged.
+    """
+    return torch.sign(x) * (torch.sqrt(x.abs() + 1.0) - 1.0) + eps * x
+
+
+def signed_parabolic(x: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+    """The inverse of :func:`signed_hyperbolic` (Pohlen et al. 2018, Proposition A.2)."""
+    z = torch.sqrt(1.0 + 4.0 * eps * (eps + 1.0 + x.abs())) - 1.0
+    return torch.sign(x) * ((z / (2.0 * eps)) ** 2 - 1.0)
