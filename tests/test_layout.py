@@ -1,7 +1,8 @@
 """The package's shape: stages that import only downward, a small root, modules a reader can hold.
 
 Stages, from the bottom of the data path to the top (docs/architecture.md):
-utils < envs < modules < objectives < baselines < evaluation < training < reporting < the root apps.
+utils < envs < modules < objectives < baselines < audio < robot < evaluation < training < reporting < the root
+apps.
 A module may import its own stage and any stage below it, never one above (imports inside functions
 count too).
 """
@@ -12,7 +13,8 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "velcro_rl"
-STAGES = ["utils", "envs", "modules", "objectives", "baselines", "evaluation", "training", "reporting", "<root>"]
+STAGES = ["utils", "envs", "modules", "objectives", "baselines", "audio", "robot", "evaluation", "training", "reporting",
+          "<root>"]
 MAX_ROOT_MODULES = 8
 MAX_MODULE_LINES = 600
 
