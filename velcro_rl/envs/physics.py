@@ -111,6 +111,10 @@ class VelcroPhysics(engine.Physics):
         self._step_in_move = 0
         self._steps_since_strip = 0
         self.tactile_samples: list[np.ndarray] = []
+        self.hook_breaks: list[tuple[int, int]] = []
+        """This move's hook releases: ``(step_in_move, count)`` for each strip step that broke hooks, the
+        MuJoCo step (counted from the move's start) at the end of that strip step. Read by the microphone
+        (``velcro_rl.envs.microphone``); reset like :attr:`tactile_samples`."""
         self.diverged = False
         self._hold_lost = False
 
@@ -166,6 +170,7 @@ class VelcroPhysics(engine.Physics):
         self._trajectory = np.zeros((0, 3))
         self._step_in_move = 0
         self.tactile_samples = []
+        self.hook_breaks = []
         self.diverged = False
         self._hold_lost = False
         self._raw_data.eq_active[self._pinch_weld] = 1
@@ -186,6 +191,7 @@ class VelcroPhysics(engine.Physics):
                 self._refresh_strip(dt * self.strip_interval)
         self._check_pinch()
         self.tactile_samples = []
+        self.hook_breaks = []
 
     # ------------------------------------------------------------------ stepping
     def begin_move(self, displacement: np.ndarray, nsteps: int) -> None:
@@ -203,6 +209,7 @@ class VelcroPhysics(engine.Physics):
         self._trajectory = start + shape[:, None] * np.asarray(displacement, float)[None, :]
         self._step_in_move = 0
         self.tactile_samples = []
+        self.hook_breaks = []
         self._hooks_broken_total = 0
 
     def step(self, nstep: int = 1) -> None:
@@ -266,6 +273,8 @@ class VelcroPhysics(engine.Physics):
             self.strip.predict(self._handle_motion())
         broken = self.strip.break_hooks()
         self._hooks_broken_total += len(broken)
+        if len(broken):
+            self.hook_breaks.append((self._step_in_move, len(broken)))
         self.strip.step(d.site_xpos[self._handle_sites], centre, dt)
         if not (self.strip.finite and np.isfinite(d.qpos).all()) or np.abs(self.strip.positions).max() > 100.0:
             self.diverged = True

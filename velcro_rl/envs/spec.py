@@ -56,6 +56,11 @@ the strip drawn in one colour (``VelcroPhysics.rgbd``)."""
 CAMERA = "overview"
 """The scene's fixed camera: 2 m from the origin, 41 degrees below the horizon, every test geometry in frame."""
 
+# Sound, present only with ``microphone=True`` (the audio reward, ``velcro_rl.audio``).
+AUDIO = "audio"
+"""[round(audio_sample_rate * action_duration)] float32: the action's synthetic sound, hook releases over
+room noise (``velcro_rl.envs.microphone``); zeros after a reset."""
+
 
 class Outcome(enum.IntEnum):
     """How an episode ended (``Task.outcome``)."""

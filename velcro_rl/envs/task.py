@@ -12,7 +12,7 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
-from velcro_rl.envs import frames, spec
+from velcro_rl.envs import frames, microphone, spec
 from velcro_rl.envs.geometry import Geometry, GeometryDistribution
 from velcro_rl.envs.physics import VelcroPhysics
 
@@ -39,6 +39,11 @@ class TaskParams:
       grasp_frame: express observations and action indices in the grasp-aligned frame, the world
         turned by the quarter turns that bring the palm's heading within 45 degrees of +x
         (``velcro_rl.envs.frames``). False: the world frame [False].
+      microphone: add the action's synthetic sound as ``audio`` [num_samples of
+        ``round(audio_sample_rate * action_duration)``], float32: each hook's release a short burst over
+        room noise (``velcro_rl.envs.microphone``, docs/audio.md). It changes no other output [False].
+      audio_sample_rate: the microphone's sample rate (Hz), 16,000 to 192,000 [16000].
+      audio_noise: the microphone's room-noise RMS, in units of a release burst's mean amplitude [0.1].
     """
 
     delta: float = 0.015
@@ -50,6 +55,9 @@ class TaskParams:
     privileged: bool = False
     camera_size: int = 0
     grasp_frame: bool = False
+    microphone: bool = False
+    audio_sample_rate: int = 16000
+    audio_noise: float = 0.1
 
     def __post_init__(self):
         for name in ("delta", "action_duration"):
@@ -65,9 +73,17 @@ class TaskParams:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"TaskParams.{name} must be a positive integer, got {value!r}")
-        for name in ("privileged", "grasp_frame"):
+        for name in ("privileged", "grasp_frame", "microphone"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TaskParams.{name} must be a bool, got {getattr(self, name)!r}")
+        rate = self.audio_sample_rate
+        if (not isinstance(rate, (int, np.integer)) or isinstance(rate, bool)
+                or not microphone.MIN_SAMPLE_RATE <= rate <= microphone.MAX_SAMPLE_RATE):
+            raise ValueError(f"TaskParams.audio_sample_rate must be an integer in [{microphone.MIN_SAMPLE_RATE}, "
+                             f"{microphone.MAX_SAMPLE_RATE}] Hz, got {rate!r}")
+        noise = self.audio_noise
+        if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not math.isfinite(noise) or noise < 0:
+            raise ValueError(f"TaskParams.audio_noise must be a finite number >= 0, got {noise!r}")
         if self.grasp_frame and self.camera_size:
             raise ValueError("TaskParams: grasp_frame does not turn the camera image; use one or the other")
         if self.timestep > 0.02:
@@ -88,8 +104,9 @@ class VelcroPeel(base.Task):
     """Peel the strip off with +-delta moves along world x, y, z.
 
     Observations (``velcro_rl.envs.spec``): ``tactile`` [num_samples, 12], ``position`` [6],
-    ``status`` [4] (success, lost hold and diverged flags, peeled fraction), and with
-    ``privileged`` the boundary point, normal and direction. Reward: hooks broken during the action.
+    ``status`` [4] (success, lost hold and diverged flags, peeled fraction), with
+    ``privileged`` the boundary point, normal and direction, and with ``microphone`` the action's
+    sound ``audio`` (:mod:`velcro_rl.envs.microphone`). Reward: hooks broken during the action.
     Success (all hooks broken), a lost hold and a diverged simulation end the episode with discount
     0 (:attr:`outcome` says which); ``max_actions`` truncates it with discount 1.
     """
@@ -105,6 +122,10 @@ class VelcroPeel(base.Task):
         else:
             raise ValueError(f"geometry must be a Geometry, a GeometryDistribution or a callable, got {geometry!r}")
         self.params = params
+        self.microphone = (microphone.Microphone(params.audio_sample_rate, params.action_duration, params.audio_noise)
+                           if params.microphone else None)
+        """The :class:`~velcro_rl.envs.microphone.Microphone` (None without ``microphone``)."""
+        self._audio = self.microphone.silence() if self.microphone is not None else None
         self.reseed(seed)
         self.geometry: Geometry | None = None
         self.outcome = spec.Outcome.RUNNING
@@ -119,6 +140,8 @@ class VelcroPeel(base.Task):
         """Restart the geometry draws from ``seed`` (None: fresh OS entropy); the next reset uses it."""
         # A seed sequence of its own, so no training seed reproduces a test set's stream.
         self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]) if seed is not None else None)
+        if self.microphone is not None:  # its own stream: the sound changes no geometry draw
+            self.microphone.reseed(seed)
 
     # -------------------------------------------------------------------------------- observers
     def add_observer(self, observer) -> None:
@@ -144,6 +167,8 @@ class VelcroPeel(base.Task):
         self._actions = 0
         self._reward = 0.0
         self._tactile = np.zeros((self.params.num_samples, spec.TACTILE_CHANNELS))
+        if self.microphone is not None:
+            self._audio = self.microphone.silence()
         if not physics.holding():
             raise RuntimeError(f"the gripper failed to grasp the tab for {self.geometry}")
         self.frame_turns = frames.heading_turns(physics.palm_heading()) if self.params.grasp_frame else 0
@@ -163,6 +188,8 @@ class VelcroPeel(base.Task):
         recorded = np.asarray(physics.tactile_samples[: self.params.num_samples]).reshape(-1, spec.TACTILE_CHANNELS)
         samples[: len(recorded)] = recorded  # zero-padded when the move stopped early
         self._tactile = np.nan_to_num(samples, nan=0.0, posinf=0.0, neginf=0.0)
+        if self.microphone is not None:
+            self._audio = self.microphone.record(physics.hook_breaks, self.params.timestep, self.params.strip_interval)
         if physics.diverged:
             self.outcome = spec.Outcome.DIVERGED
         elif not physics.hooks_attached().any():
@@ -188,6 +215,8 @@ class VelcroPeel(base.Task):
         if self.params.camera_size:
             size = int(self.params.camera_size)
             obs[spec.RGBD] = specs.Array((4, size, size), np.float32, spec.RGBD)
+        if self.microphone is not None:
+            obs[spec.AUDIO] = specs.Array((self.microphone.num_samples,), np.float32, spec.AUDIO)
         return obs
 
     # -------------------------------------------------------------------------------- outputs
@@ -208,6 +237,8 @@ class VelcroPeel(base.Task):
             obs[spec.BOUNDARY_DIRECTION] = frames.to_frame(direction, self.frame_turns)
         if self.params.camera_size:
             obs[spec.RGBD] = physics.rgbd(int(self.params.camera_size))
+        if self.microphone is not None:
+            obs[spec.AUDIO] = self._audio.copy()
         return obs
 
     def get_reward(self, physics) -> float:
