@@ -355,6 +355,7 @@ class GeometryCycleEnvironment(control.Environment):
     """
 
     def __init__(self, items: Sequence[tuple[int, Any, int | None]], loader: Callable[[Any, int | None], control.Environment]):
+        # control.Environment.__init__ is not called: every dm_env call goes to the current inner env.
         if not items:
             raise ValueError("no geometries")
         self._cycle_items = list(items)
@@ -368,10 +369,22 @@ class GeometryCycleEnvironment(control.Environment):
         inner = self._cycle_loader(geometry, seed)
         if not isinstance(inner, control.Environment):
             raise TypeError("loader must return a dm_control control.Environment")
-        own = {k: v for k, v in self.__dict__.items() if k.startswith("_cycle_")}
-        self.__dict__.clear()
-        self.__dict__.update(vars(inner))
-        self.__dict__.update(own)
+        self._cycle_inner = inner
+
+    def __getattr__(self, name: str):
+        """Everything else (``task``, ``physics``, ``_reset_next_step``, ...) is the current inner env's."""
+        inner = self.__dict__.get("_cycle_inner")
+        if inner is None:
+            raise AttributeError(name)
+        return getattr(inner, name)
+
+    @property
+    def physics(self):
+        return self._cycle_inner.physics
+
+    @property
+    def task(self):
+        return self._cycle_inner.task
 
     @property
     def geometry_index(self) -> int:
@@ -388,20 +401,26 @@ class GeometryCycleEnvironment(control.Environment):
             self._cycle_pos = (self._cycle_pos + 1) % len(self._cycle_items)
             self._adopt(self._cycle_pos)
         self._cycle_stepped = False
-        return self._tag(super().reset())
+        return self._tag(self._cycle_inner.reset())
 
     def step(self, action):
-        """dm_control step; the auto-reset after a last step goes through :meth:`reset`."""
-        if self._reset_next_step:
+        """The inner env's step; the auto-reset after a last step goes through :meth:`reset`."""
+        if self._cycle_inner._reset_next_step:
             return self.reset()
         self._cycle_stepped = True
-        return self._tag(super().step(action))
+        return self._tag(self._cycle_inner.step(action))
+
+    def action_spec(self):
+        return self._cycle_inner.action_spec()
+
+    def close(self) -> None:
+        self._cycle_inner.close()
 
     def observation_spec(self):
         """The inner spec plus ``geometry_index``."""
         from dm_env import specs
 
-        out = super().observation_spec()
+        out = self._cycle_inner.observation_spec()
         out = type(out)(out)
         out[GEOMETRY_INDEX] = specs.Array((1,), "int64", name=GEOMETRY_INDEX)
         return out
