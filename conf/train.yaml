@@ -1,6 +1,7 @@
 # velcro-rl training application: `python -m velcro_rl.train [group=option ...] [key=value ...]`.
 # Groups: env (case1 case2 case3 train), agent (multistep singlestep reactive), obs (full no_force
-# no_position), logger (wandb csv tensorboard none), collector (local ray), experiment (smoke paper); `tau=1|2|4|8` is the
+# no_position), logger (wandb csv tensorboard none), collector (local ray), reward (simulator audio: docs/audio.md),
+# experiment (smoke paper); `tau=1|2|4|8` is the
 # multi-step agent's maximum number of primitives per decision (a value: Hydra group names cannot be
 # numbers; singlestep and reactive always use 1).
 # Sweeps are plain multiruns, e.g. `python -m velcro_rl.train -m agent=multistep,singlestep obs=full,no_force`.
@@ -12,6 +13,7 @@ defaults:
   - agent: multistep
   - logger: wandb
   - collector: local
+  - reward: simulator
   - experiment: null
 
 tau: 8

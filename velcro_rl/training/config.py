@@ -21,6 +21,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
+from velcro_rl.audio.reward import REWARD_SOURCES, RewardConfig
 from velcro_rl.envs.torchrl_env import EnvConfig
 from velcro_rl.evaluation.config import BASELINE_AGENTS, LEARNED_AGENTS, AgentConfig
 from velcro_rl.modules.config import ExplorationConfig
@@ -205,6 +206,8 @@ class TrainConfig:
         exp_name: run name on dashboards; default: derived from agent, obs, tau and env.
         env_factory: ``"module:function"`` building the dm_control environment
             (``factory(seed, **task_kwargs)``); default: the velcro simulator. Used by tests.
+        reward: where the training reward comes from (group ``reward``: ``simulator`` or ``audio``,
+            :class:`~velcro_rl.audio.reward.RewardConfig`).
     """
 
     seed: int = 0
@@ -227,6 +230,7 @@ class TrainConfig:
     eval: ValidationConfig = field(default_factory=ValidationConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
 
 
 def register_configs() -> None:
@@ -268,6 +272,8 @@ def validate_train_config(cfg: DictConfig | TrainConfig) -> None:
         raise ValueError("train.skip_nonfinite must be >= 0")
     if cfg.train.total_frames is None and cfg.train.total_episodes is None and cfg.train.max_minutes is None:
         raise ValueError("set at least one budget: train.total_frames, train.total_episodes or train.max_minutes")
+    if cfg.reward.source not in REWARD_SOURCES:
+        raise ValueError(f"reward.source must be one of {REWARD_SOURCES}, got {cfg.reward.source!r}")
     if cfg.logger.backend not in ("wandb", "csv", "tensorboard", "none"):
         raise ValueError(f"logger.backend must be wandb, csv, tensorboard or none, got {cfg.logger.backend!r}")
 

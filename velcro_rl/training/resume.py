@@ -19,7 +19,7 @@ from velcro_rl.training.config import TrainConfig
 
 log = logging.getLogger("velcro_rl.train")
 
-GROUPS = ("env", "agent", "obs", "tau", "logger", "collector", "experiment")
+GROUPS = ("env", "agent", "obs", "tau", "logger", "collector", "experiment", "reward")
 """Config groups (their selection cannot change on resume)."""
 
 
@@ -38,7 +38,7 @@ def group_selections(cfg: DictConfig, choices: dict | None = None) -> dict[str, 
     """
     derived = {"env": cfg.env.name if isinstance(cfg.env.name, str) else None, "agent": cfg.agent.name,
                "obs": cfg.env.obs, "tau": cfg.tau, "logger": cfg.logger.backend,
-               "collector": cfg.collector.backend, "experiment": None}
+               "collector": cfg.collector.backend, "experiment": None, "reward": cfg.reward.source}
     for key, value in (choices or {}).items():
         if key in derived and key != "tau" and value is not None:
             derived[key] = value

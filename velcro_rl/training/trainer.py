@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from velcro_rl.audio.reward import RewardConfig, reward_loader
 from velcro_rl.envs import names as env_names
 from velcro_rl.envs.loaders import resolve_loader, train_factory
 from velcro_rl.envs.torchrl_env import (
@@ -126,6 +127,8 @@ class Trainer:
         self.run_dir = Path(run_dir or cfg.run_dir or os.getcwd()).resolve()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.loader = loader if loader is not None else resolve_loader(cfg.env_factory)
+        self.train_loader = self.loader
+        """The training envs' loader: :attr:`loader`, or with ``reward=audio`` its audio-reward wrap (:meth:`build`)."""
         self.device = torch.device(cfg.device)
         self.callbacks = list(callbacks) if callbacks is not None else default_callbacks(cfg)
         self.events = EventLog(self.run_dir)
@@ -197,6 +200,8 @@ class Trainer:
         self.replay = make_replay_buffer(self.replay_cfg)
         if rs is not None:
             self._load_state(rs)
+        self.train_loader = reward_loader(to_dataclass(RewardConfig, c.reward), self.loader, self.env_cfg.name,
+                                          self.env_cfg.task_kwargs, self.run_dir)
         env_fns, env_cfg, primers = self._build_envs(rs["norm_state"] if rs is not None else None)
         self.demos = self._record_demonstrations(env_cfg, primers) if self.demo_cfg.episodes else None
         if rs is not None:
@@ -226,7 +231,7 @@ class Trainer:
         env_cfg = dataclasses.replace(self.env_cfg, seed=self.env_cfg.seed + 7919 * self.counters["restarts"])
         primer = self.qnet.make_primer()
         primers = [primer] if primer is not None else []
-        factory = train_factory(self.loader, self.env_cfg.name, self.env_cfg.task_kwargs)
+        factory = train_factory(self.train_loader, self.env_cfg.name, self.env_cfg.task_kwargs)
         if self.qnet_cfg.symmetry == "c4" and env_cfg.normalize:
             norm_state = symmetric_norm_state(norm_state, lambda: estimate_normalizer_state(env_cfg, factory))
         if not (c.train.async_collection or c.collector.backend == "ray"):
@@ -264,7 +269,7 @@ class Trainer:
         """The run's demonstrations (``demo.*``; :func:`record_run_demonstrations`). ``env_cfg`` carries
         this start's seed; the demonstrations' own seed is the run's (the same on every restart)."""
         env_cfg = dataclasses.replace(env_cfg, seed=self.env_cfg.seed, task_kwargs=self.env_cfg.task_kwargs)
-        demos, summary, seconds = record_run_demonstrations(self.demo_cfg, env_cfg, self.loader, primers,
+        demos, summary, seconds = record_run_demonstrations(self.demo_cfg, env_cfg, self.train_loader, primers,
                                                             self.norm_state, progress=bool(self.cfg.train.progress))
         self.events.write("demonstrations", seconds=seconds, **summary)
         log.info("recorded %d demonstrations (%s, %d decisions) in %.0f s", len(demos), self.demo_cfg.demonstrator,
