@@ -253,3 +253,24 @@ def test_the_robot_refuses_the_simulators_own_observations_and_bad_drivers():
     mismatched.reset()
     with pytest.raises(ValueError, match="SimulatedDriver was built for 15 samples"):
         mismatched.step(0)
+
+
+def test_the_driver_skeleton_runs_an_agent_through_the_robot_env_and_records_it(trained_agent, tmp_path):
+    """examples/robot_driver_skeleton.py, as a lab would first run it: on the simulator, recording."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    agent_dir = trained_agent.info["checkpoint"]
+    proc = subprocess.run([sys.executable, "examples/robot_driver_skeleton.py", "--agent", agent_dir, "--episodes", "1",
+                           "--record", str(tmp_path / "rec")], check=False, cwd=root, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    expected = trained_agent.evaluate(test_set(2)[:1])[0]
+    assert f"episode 0: success={expected.success} return={expected.episode_return:.0f}" in proc.stdout
+    recording = EpisodeRecording.load(tmp_path / "rec" / "episode_0000.npz")
+    assert recording.moves == expected.finish_time and recording.rewards.sum() == expected.episode_return
+    sys.path.insert(0, str(root / "examples"))
+    from robot_driver_skeleton import MyArmDriver
+
+    with pytest.raises(NotImplementedError):
+        MyArmDriver(None, None, None).start_episode()  # complete as a RobotDriver, empty as hardware code
