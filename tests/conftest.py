@@ -16,6 +16,8 @@ if not os.environ.get("MUJOCO_GL") and ctypes.util.find_library("EGL"):
 
 import velcro_rl  # noqa: E402,F401 - first: under MUJOCO_GL=egl it loads triton before dm_control loads Mesa
 
+pytest_plugins = ["strict_skips"]  # VELCRO_STRICT_SKIPS=1 (CI): a skipped test fails the run
+
 
 @pytest.fixture
 def fake_velcro_factory():

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("torchvision")
+# Imported, not importorskip'ed: scripts/run.sh installs the [vision] extra, so a broken torchvision fails
+# these tests instead of dropping them (tests/strict_skips.py fails CI on any skip anyway).
+import torchvision  # noqa: E402,F401
 
 from python_runner import run_python  # noqa: E402
 
