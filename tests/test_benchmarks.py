@@ -104,7 +104,7 @@ def test_speed_side_by_side_runs_both_trees_and_cleans_up(tmp_path):
         assert result["per_run_action_ms"][label][0]["case1"] > 0
         assert (tmp_path / f"t_{label}_1.txt").read_text().count("== case 1") == 1
     case = result["cases"]["case1"]
-    assert case["ratio"] == pytest.approx(case["head_ms"] / case["base_ms"])
+    assert 1 / 3 < case["ratio"] < 3  # base and head are the same revision here: alike, whatever the load
     assert worktrees() == before  # the base tree is gone
 
 
@@ -115,9 +115,14 @@ def test_peel_test_quick(tmp_path):
     for key in ("angles_deg", "mean_force_N", "peak_force_N", "kendall_F90_N", "lift_success", "lift_peak_N",
                 "hold_N"):
         assert key in result, key
-    assert result["angles_deg"] == [90.0] and result["mean_force_N"][0] > 0
-    assert result["kendall_F90_N"] == result["mean_force_N"][0]
-    assert result["lift_success"] is False and result["hold_N"] > 0
+    # the quick 4-primitive pull at 90 degrees against the committed full peel test (results/mechanics):
+    # its steady force within 10 % of the full run's F90 (25.3 N; the quick one measured 26.7 N), the
+    # hold on unbreakable hooks the same, and the blind lift short of peeling
+    committed = json.loads((REPO / "results" / "mechanics" / "peel_test.json").read_text())
+    assert result["angles_deg"] == [90.0]
+    assert result["mean_force_N"][0] == pytest.approx(committed["kendall_F90_N"], rel=0.10)
+    assert result["hold_N"] == pytest.approx(committed["hold_N"], rel=0.01)
+    assert result["lift_success"] is False and result["lift_peak_N"] < result["hold_N"]
     assert (tmp_path / "peel_test.png").stat().st_size > 0
 
 
@@ -192,8 +197,12 @@ def test_tactile_rule_runs(tmp_path):
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=110)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    case = result["cases"]["case1"]
-    assert case["episodes"] == 1 and sum(case["outcomes"].values()) == 1 and 0.0 <= case["success"] <= 1.0
+    # the same episode as the committed run (case 1, geometry 0): the rule and the simulator unchanged
+    committed = json.loads((REPO / "results" / "mechanics" / "tactile_rule.json").read_text())["episodes"][0]
+    assert (committed["case"], committed["index"]) == (1, 0)
+    written = json.loads((tmp_path / "r.json").read_text())["episodes"]
+    assert written == [committed], (written, committed)
+    assert result["cases"]["case1"]["outcomes"] == {committed["outcome"]: 1}
 
 
 def _peel_test_module():
@@ -302,7 +311,7 @@ def test_symmetry_cost_times_both_networks():
     out = _run("symmetry_cost.py", "--repeats", "1", "--batch", "4", quick=False)
     for key in ("update_ms_none", "update_ms_c4", "act_ms_none", "act_ms_c4"):
         assert out[key] > 0
-    assert out["update_ratio_c4_over_none"] == round(out["update_ms_c4"] / out["update_ms_none"], 2)
+    assert out["update_ms_c4"] > 1.5 * out["update_ms_none"]  # four turned copies cost more than one
 
 
 def test_learner_update_compares_the_tactile_groupings():
@@ -311,8 +320,6 @@ def test_learner_update_compares_the_tactile_groupings():
     out = _run("learner_update.py", "--repeats", "1", "--batch", "4", quick=False)
     for key in ("update_cpu_ms_exact", "update_cpu_ms_buckets", "update_wall_ms_exact", "update_wall_ms_buckets"):
         assert out[key] > 0
-    ratio = out["update_cpu_ms_exact"] / out["update_cpu_ms_buckets"]
-    assert out["update_cpu_ratio_exact_over_buckets"] == round(ratio, 3)
     assert sum(out["primitives_drawn"]) == 4 * out["slice_len"]
     assert out["max_feature_difference"] < 1e-5
 
