@@ -277,3 +277,58 @@ def test_sigterm_checkpoints_before_exit(tmp_path):
     assert summary["interrupted"] is True
     state, _ = ck.load_checkpoint(run_dir)
     assert state["counters"]["frames"] == summary["counters"]["frames"]
+
+
+def _real_cfg(run_dir, frames):
+    """The tiny config on the real simulator (case 2, tau 2), synchronous collection, replay saved."""
+    cfg = _tiny_cfg(run_dir, frames=frames)
+    cfg.pop("env_factory")
+    cfg["env"] = {"name": "case2", "tau": 2, "norm_steps": 10}
+    cfg["train"].update({"learning_starts": 10, "updates_per_batch": 2, "async_collection": False})
+    cfg["checkpoint"] = {"every_frames": 0, "save_replay": True}
+    return cfg
+
+
+def test_resume_on_the_real_simulator_restores_every_part_generators_included(tmp_path):
+    """A real-simulator run's final checkpoint, resumed: every part the run had is back as it was, the
+    replay's stored decisions and the torch, numpy and python generators included (so the resumed run's
+    first sampled slices and exploration draws are the ones the unbroken run would have made)."""
+    import random
+
+    import numpy as np
+
+    from velcro_rl.train import Trainer
+
+    a = Trainer(_real_cfg(tmp_path, frames=40), run_dir=tmp_path)
+    a.run()
+    saved = a.state_dict()
+    rows = len(a.replay)
+    first = a.replay.buffer._storage._storage[:rows].clone()
+    a.close()
+    b = Trainer({"resume": str(tmp_path)}, overrides=["resume=x", "train.total_frames=80"])
+    b.build()
+    try:
+        assert {k: v for k, v in b.counters.items() if k not in ("restarts", "traj_offset")} == {
+            k: v for k, v in saved["counters"].items() if k not in ("restarts", "traj_offset")}
+        for key, value in saved["qnet"].items():
+            assert torch.equal(b.qnet.state_dict()[key], value), key
+        for key, value in saved["loss"].items():  # the target network too
+            assert torch.equal(b.loss_module.state_dict()[key], value), key
+        assert b.target_updater.counter == saved["target_updater"]["counter"]
+        for idx, st in saved["optimizer"]["state"].items():
+            for name, t in st.items():
+                assert torch.equal(b.optimizer.state_dict()["state"][idx][name], t), (idx, name)
+        assert b.schedule.state_dict() == saved["exploration"]
+        assert b.resumed_replay == {"replay_size": saved["replay_size"], "replay_staged": saved["replay_staged"]}
+        assert len(b.replay) >= rows > 0  # the unfinished episodes come after the stored ones
+        restored = b.replay.buffer._storage._storage[:rows]
+        for key in first.keys(True, True):
+            assert torch.equal(restored.get(key), first.get(key)), key
+        # the generators, as the checkpoint left them
+        rng = saved["rng"]
+        assert torch.equal(torch.get_rng_state(), rng["torch"])
+        got, want = np.random.get_state(), rng["numpy"]
+        assert got[0] == want[0] and np.array_equal(got[1], want[1]) and got[2:] == tuple(want[2:])
+        assert random.getstate() == rng["python"]
+    finally:
+        b.close()

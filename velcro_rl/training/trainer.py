@@ -204,8 +204,6 @@ class Trainer:
                                           self.env_cfg.task_kwargs, self.run_dir)
         env_fns, env_cfg, primers = self._build_envs(rs["norm_state"] if rs is not None else None)
         self.demos = self._record_demonstrations(env_cfg, primers) if self.demo_cfg.episodes else None
-        if rs is not None:
-            ckpt_lib.restore_rng_state(rs["rng"])
         self.learner = Learner(self.loss_module, self.target_updater, self.optimizer, self.replay, self.counters,
                                max_grad_norm=c.optim.max_grad_norm, skip_nonfinite=c.train.skip_nonfinite,
                                demos=self.demos, demo_rows=self.demo_cfg.rows_per_update, device=self.device)
@@ -221,6 +219,9 @@ class Trainer:
         if rs is not None:
             self.events.write("resume", checkpoint=str(self.resume_dir), **self.resumed_replay,
                               **{k: self.counters[k] for k in ("frames", "episodes", "updates", "batches")})
+            # last: building the logger and the collector draws from the generators (policy and spec
+            # checks, run ids), so the first resumed iteration starts where the checkpoint left them
+            ckpt_lib.restore_rng_state(rs["rng"])
         self._built = True
 
     def _build_envs(self, norm_state):
