@@ -45,10 +45,11 @@ def geometry():
 
 
 @pytest.fixture(scope="module")
-def greedy_pair(geometry):
-    """GeomGreedy's first 16 actions of two episodes, without and with the microphone (same seed)."""
-    plain = _greedy_episode(load(geometry, seed=3, privileged=True), 16, episodes=2)
-    heard = _greedy_episode(load(geometry, seed=3, privileged=True, microphone=True), 16, episodes=2)
+def greedy_pair():
+    """GeomGreedy's first 16 actions of two case-2 episodes (geometries drawn from the seed), without and
+    with the microphone (same seed)."""
+    plain = _greedy_episode(load("case2", seed=3, privileged=True), 16, episodes=2)
+    heard = _greedy_episode(load("case2", seed=3, privileged=True, microphone=True), 16, episodes=2)
     return plain, heard
 
 
@@ -74,7 +75,7 @@ def test_microphone_observation_shape_and_reset_silence(greedy_pair):
 
 def test_same_seed_same_sound_other_seed_other_sound(geometry, greedy_pair):
     _, heard = greedy_pair
-    again = _greedy_episode(load(geometry, seed=3, privileged=True, microphone=True), 6)
+    again = _greedy_episode(load("case2", seed=3, privileged=True, microphone=True), 6)
     other = _greedy_episode(load(geometry, seed=4, privileged=True, microphone=True), 6)
     for (_, _, a), (_, _, b), (_, _, c) in zip(heard[1:7], again[1:], other[1:]):
         assert np.array_equal(a[spec.AUDIO], b[spec.AUDIO])

@@ -1,22 +1,26 @@
 """``AudioRewardEstimator``: hooks broken per action, estimated from the action's sound (the paper's method).
 
-The paper (Yuan, Häni, Isler, ICRA 2021, section V) estimated the reward on its robot from a microphone:
-a reference recording of a peel (~30 s), its spectrum thresholded and averaged over time as a
+The paper (Yuan, Häni, Isler, ICRA 2021) estimated the reward on its robot from a microphone: a
+reference recording of a peel (~30 s), its spectrum thresholded and averaged over time as a
 frequency-domain filter, a 1D convolution that removes the background noise, and the filtered signal
 taken as the amount peeled. Here, step by step (scipy.signal):
 
-1. **Spectrum.** The power spectrogram ``P[f, t]`` of the recording (Hann frames of ``nperseg`` samples,
-   ``hop`` apart; 16 ms / 8 ms at 16 kHz).
+1. **Spectrum.** The power spectrogram ``P[f, t]`` of each action's recording (Hann frames of
+   ``nperseg`` samples, ``hop`` apart: 16 ms / 8 ms at 16 kHz; no frame straddles two actions).
 2. **The filter** (fitted on the reference). The noise floor ``N[f]`` is the median over time of each
-   frequency's power; the spectrum is thresholded against it (``max(P - filter_threshold N, 0)``: what
-   stands clear of the noise, peeling) and averaged over time, ``X[f]``. The filter weighs each
-   frequency by ``X / N^2`` (the energy detector's weighting of a faint sound in coloured noise: loud
-   where peeling is heard over little noise, zero where nothing stands out, e.g. the hum), scaled so
-   that ``sum(W N) = 1``. Each frame's filtered power is ``e[t] = sum_f W[f] P[f, t]``.
-3. **The convolution.** ``e`` is smoothed by a short Hann kernel (``smoothing_frames``: the length of a
-   release burst), and the background is removed: the median ``b`` of the reference's smoothed
-   ``e`` (most frames of a peel are quiet) plus ``detect_threshold`` times its spread (1.4826 x the
-   median absolute deviation); what is left, ``max(e - b - k s, 0)``, is the sound of peeling.
+   frequency's power; the spectrum is thresholded against it (``max(P - c N, 0)``, ``c`` =
+   ``filter_threshold``) and averaged over time, ``X[f]``. The filter weighs each frequency by
+   ``X / N^2`` (an energy detector's weighting of a faint sound in coloured noise: heavy where peeling
+   stands out over little noise, nothing where the power never rises above ``c N``, e.g. the steady
+   hum), scaled so that ``sum(W N) = 1``. Each frame's filtered power is ``e[t] = sum_f W[f] P[f, t]``.
+   With the default ``c = 1`` (the floor itself) a frequency that only noise reaches keeps a weight
+   near ``1 / (2 N)`` (a whitening), one where peeling is heard more: measured at noise 1.0 this beat
+   ``c`` = 2, 4 and 8 (fewer false alarms, smaller errors; docs/audio.md).
+3. **The convolution.** ``e`` is smoothed by a short Hann kernel (``smoothing_frames``: about a release
+   burst's length), and the background is removed: ``b``, the median of the reference's smoothed
+   ``e`` (most frames of a peel are quiet), is subtracted and only frames that stand more than
+   ``detect_threshold`` times its spread ``s`` (1.4826 x the median absolute deviation) above it are
+   kept: ``(e - b) [e - b > k s]`` is the sound of peeling.
 4. **Calibration.** Its sum over an action's frames times ``scale`` is the estimate of the hooks
    broken; ``scale`` makes the estimates of the reference's actions add up to the hooks it peeled
    (216: a whole strip), or, on request, is fitted by least squares to its hooks per action.
@@ -82,8 +86,8 @@ class AudioRewardEstimator:
       action_duration: seconds of one action's recording.
       nperseg: samples per spectrogram frame.
       hop: samples between frames.
-      filter_threshold: how far (x the noise floor) a frequency's power must stand above it to shape
-        the filter.
+      filter_threshold: the threshold (x the noise floor) a frequency's power is measured above to
+        shape the filter.
       detect_threshold: how far (x the background's spread) the filtered power must stand above the
         background to count as peeling.
       smoothing_frames: width (frames) of the Hann kernel that smooths the filtered power.
@@ -93,7 +97,7 @@ class AudioRewardEstimator:
     """
 
     def __init__(self, sample_rate: int = 16000, action_duration: float = 0.5, nperseg: int = 256, hop: int = 128,
-                 filter_threshold: float = 4.0, detect_threshold: float = 3.0, smoothing_frames: int = 3):
+                 filter_threshold: float = 1.0, detect_threshold: float = 3.0, smoothing_frames: int = 3):
         self.sample_rate = _positive("sample_rate", sample_rate, integer=True)
         self.action_duration = _positive("action_duration", action_duration)
         self.nperseg = _positive("nperseg", nperseg, integer=True)
@@ -174,9 +178,8 @@ class AudioRewardEstimator:
         Args:
           recording: the reference: 1-D float samples of one peel (the actions' recordings end to end).
           hooks: the hooks it peeled: per action (a sequence; the recording must then be exactly
-            ``len(hooks) * action_samples`` long, calibrated by least squares), or the total (a number;
-            calibrated so that the estimates add up to it), or None: a whole default strip
-            (``FULL_STRIP_HOOKS`` = 216).
+            ``len(hooks) * action_samples`` long), or the total (a number), or None: a whole default
+            strip (``FULL_STRIP_HOOKS`` = 216).
           sample_rate: the recording's rate (Hz); refused unless it is the estimator's.
           calibration: ``"total"`` (the estimates of the reference's actions add up to its hooks) or
             ``"least_squares"`` (the scale that minimises the squared error of hooks per action; it
@@ -190,6 +193,8 @@ class AudioRewardEstimator:
           ValueError: a bad recording or rate (named), hooks that do not match the recording, a
             recording with nothing heard above its noise floor, or no hook peeled.
         """
+        if calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {CALIBRATIONS}, got {calibration!r}")
         audio = self._check_rate(check_recording(recording, "reference recording"), sample_rate, check_length=False)
         per_action = None
         if hooks is None:
@@ -203,9 +208,13 @@ class AudioRewardEstimator:
                                  f"{self.action_samples} samples ({self.action_duration} s at {self.sample_rate} Hz) "
                                  f"make {per_action.size * self.action_samples}")
             total = float(per_action.sum())
+        if calibration == "least_squares" and per_action is None:
+            raise ValueError("calibration='least_squares' needs hooks per action (a sequence), got a total")
         if not math.isfinite(total) or total <= 0 or (per_action is not None and (per_action < 0).any()):
             raise ValueError(f"hooks must be counts >= 0 adding up to more than 0, got {hooks!r}")
-        power = self.spectrogram(audio)
+        segments = self._segments(audio)  # frames never straddle two actions, as in estimate
+        powers = [self.spectrogram(segment) for segment in segments]
+        power = np.concatenate(powers, axis=1)
         floor = np.median(power, axis=1)
         floor = np.maximum(floor, 1e-12 * max(float(floor.max()), 1e-30))
         excess = np.maximum(power - self.filter_threshold * floor[:, None], 0.0).mean(axis=1)
@@ -214,17 +223,12 @@ class AudioRewardEstimator:
                              "no filter can be made")
         weights = excess / floor ** 2
         self.filter = weights / float(weights @ floor)
-        filtered = self._filtered(power)
+        filtered = np.concatenate([self._filtered(p) for p in powers])
         self.background = float(np.median(filtered))
         self.spread = float(1.4826 * np.median(np.abs(filtered - self.background)))
         self.scale = 1.0
-        segments = self._segments(audio)
         activity = np.array([self.envelope(s).sum() for s in segments])
-        if calibration not in CALIBRATIONS:
-            raise ValueError(f"calibration must be one of {CALIBRATIONS}, got {calibration!r}")
         if calibration == "least_squares":
-            if per_action is None:
-                raise ValueError("calibration='least_squares' needs hooks per action (a sequence), got a total")
             denominator = float(activity @ activity)
             scale = float(activity @ per_action) / denominator if denominator > 0 else math.nan
         else:
@@ -241,15 +245,17 @@ class AudioRewardEstimator:
             self.info.update(fit_median_error=float(np.median(errors)), fit_p90_error=float(np.percentile(errors, 90)))
         return self
 
-    def fit_reference(self, env, policy=None, seed: int | None = 0, **kwargs) -> AudioRewardEstimator:
+    def fit_reference(self, env, policy=None, seed: int | None = 0, calibration: str = "total",
+                      **kwargs) -> AudioRewardEstimator:
         """Fits on one peel of a microphone env (:func:`velcro_rl.audio.reference.record_peel`: the
-        GeomGreedy baseline by default), calibrated by least squares to its true hooks per action.
+        GeomGreedy baseline by default), calibrated to its true hooks (``calibration``).
 
         Args:
           env: a ``control.Environment`` built with ``microphone=True`` (and ``privileged=True`` for
             the default policy), or a name or geometry for :func:`velcro_rl.envs.load` (built so).
           policy: ``policy(timestep) -> action``; default GeomGreedy.
           seed: the env seed of the peel (None: the env as it is).
+          calibration: as in :meth:`fit` (the peel's hooks per action are known).
           **kwargs: task or model parameters for a name or geometry (e.g. ``audio_noise=0.3``).
 
         Returns:
@@ -262,7 +268,7 @@ class AudioRewardEstimator:
             raise ValueError(f"the env's microphone records {peel.sample_rate} Hz and "
                              f"{peel.recording.size // max(len(peel.hooks), 1)} samples per action; this estimator "
                              f"expects {self.sample_rate} Hz and {self.action_samples}")
-        self.fit(peel.recording, peel.hooks, sample_rate=peel.sample_rate)
+        self.fit(peel.recording, peel.hooks, sample_rate=peel.sample_rate, calibration=calibration)
         self.info.update(peel.summary())
         return self
 

@@ -36,15 +36,16 @@ class Peel:
                 "reference_outcome": self.outcome, "reference_audio_noise": self.audio_noise}
 
 
-def microphone_env(env, privileged: bool, **kwargs) -> control.Environment:
-    """``env`` if it is a ``control.Environment`` with a microphone, else ``load(env, microphone=True, ...)``."""
+def microphone_env(env, default_privileged: bool, **kwargs) -> control.Environment:
+    """``env`` if it is a ``control.Environment`` with a microphone, else ``load(env, microphone=True,
+    privileged=default_privileged, **kwargs)`` (``kwargs`` may set ``privileged`` itself)."""
     if isinstance(env, control.Environment):
         if kwargs:
             raise ValueError(f"parameters {sorted(kwargs)} apply to a name or geometry, not to a built env")
         if getattr(env.task, "microphone", None) is None:
             raise ValueError("the reference env has no microphone: build it with load(..., microphone=True)")
         return env
-    return load(env, microphone=True, privileged=privileged, **kwargs)
+    return load(env, **{"privileged": default_privileged, **kwargs, "microphone": True})
 
 
 def record_peel(env, policy=None, seed: int | None = 0, **kwargs) -> Peel:
@@ -58,7 +59,7 @@ def record_peel(env, policy=None, seed: int | None = 0, **kwargs) -> Peel:
       seed: reseeds the env's task (geometry draws and sound) first; None keeps its state.
       **kwargs: task or model parameters when ``env`` is a name or geometry.
     """
-    env = microphone_env(env, privileged=policy is None, **kwargs)
+    env = microphone_env(env, policy is None, **kwargs)
     if policy is None:
         if spec.BOUNDARY_POINT not in env.observation_spec():
             raise ValueError("the default reference policy (GeomGreedy) needs privileged=True in the reference env")

@@ -18,8 +18,8 @@ The model (every constant below is a module attribute):
   its end: each action's recording starts fresh.
 - **Over room noise** of RMS ``audio_noise`` (in units of a burst's mean envelope ``A = 1``): a
   low-frequency-heavy pink (1/f power above ``NOISE_CORNER_HZ``, flat below) share
-  ``1 - HUM_SHARE`` of its power, and mains hum (``HUM_HZ`` and its harmonics ``HUM_HARMONICS``, random
-  phases) the rest. Fresh noise for every action.
+  ``1 - HUM_SHARE`` of its power, fresh for every action, and mains hum (``HUM_HZ`` and its harmonics
+  ``HUM_HARMONICS``) the rest, continuous over an episode (random phases drawn at its start).
 - **Seeded.** The microphone draws from its own random stream, seeded from the env's seed (a seed
   sequence ``[seed, 2]``; the geometry draws use ``[seed, 1]``): the same seed gives the same sound, and
   the sound changes nothing else (physics, rewards and the other observations are those of
@@ -101,22 +101,32 @@ class Microphone:
         self._time = np.arange(self.num_samples) / self.sample_rate
         hum_rms = np.sqrt(sum(a ** 2 for _, a in HUM_HARMONICS) / 2.0)
         self._hum = tuple((k * HUM_HZ, a / hum_rms) for k, a in HUM_HARMONICS)
+        self._hum_phases = np.zeros(len(self._hum))
+        self._clock = 0.0
         self.reseed(seed)
 
     def reseed(self, seed=None) -> None:
         """Restart the microphone's random stream from ``seed`` (None: fresh OS entropy)."""
         self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), STREAM]) if seed is not None else None)
 
+    def start(self) -> np.ndarray:
+        """A new episode: the hum's phases drawn afresh, its clock at 0. Returns an action's worth of
+        zeros (the observation after a reset)."""
+        self._hum_phases = self._rng.uniform(0.0, 2.0 * np.pi, len(self._hum))
+        self._clock = 0.0
+        return self.silence()
+
     def silence(self) -> np.ndarray:
-        """An action's worth of zeros (the observation after a reset)."""
+        """An action's worth of zeros."""
         return np.zeros(self.num_samples, np.float32)
 
     def room_noise(self) -> np.ndarray:
-        """[num_samples] float64: one action of room noise (pink plus hum) at RMS ``noise``."""
-        rng = self._rng
-        pink = np.fft.irfft(np.fft.rfft(rng.standard_normal(self.num_samples)) * self._pink_gain, self.num_samples)
-        phases = rng.uniform(0.0, 2.0 * np.pi, len(self._hum))
-        hum = sum(a * np.sin(2.0 * np.pi * f * self._time + p) for (f, a), p in zip(self._hum, phases))
+        """[num_samples] float64: the next action of room noise (pink plus hum) at RMS ``noise``."""
+        pink = np.fft.irfft(np.fft.rfft(self._rng.standard_normal(self.num_samples)) * self._pink_gain,
+                            self.num_samples)
+        time = self._clock + self._time
+        hum = sum(a * np.sin(2.0 * np.pi * f * time + p) for (f, a), p in zip(self._hum, self._hum_phases))
+        self._clock += self.num_samples / self.sample_rate
         return self.noise * (np.sqrt(1.0 - HUM_SHARE) * pink + np.sqrt(HUM_SHARE) * hum)
 
     def bursts(self, release_times: Sequence[float]) -> np.ndarray:

@@ -168,7 +168,7 @@ class VelcroPeel(base.Task):
         self._reward = 0.0
         self._tactile = np.zeros((self.params.num_samples, spec.TACTILE_CHANNELS))
         if self.microphone is not None:
-            self._audio = self.microphone.silence()
+            self._audio = self.microphone.start()
         if not physics.holding():
             raise RuntimeError(f"the gripper failed to grasp the tab for {self.geometry}")
         self.frame_turns = frames.heading_turns(physics.palm_heading()) if self.params.grasp_frame else 0
