@@ -2,8 +2,8 @@
 command line users actually type (issue: clean stops and resume).
 
 Each process test starts a real ``python -m velcro_rl.train`` in its own process group with
-asynchronous collection (one collector worker process) on the fake environment, and signals or
-kills it as a user, a terminal or a scheduler would.
+asynchronous collection (one collector worker process) on the real simulator (case 2, episodes of at
+most 12 actions), and signals or kills it as a user, a terminal or a scheduler would.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from velcro_rl.training.logger import read_events
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = "app_fakes:fake_load"
 RUN = [
-    "logger=csv", f"env_factory={FAKE}", "+env.task_kwargs.time_limit=12", "env.norm_steps=10",
+    "logger=csv", "env=case2", "+env.task_kwargs.max_actions=12", "env.norm_steps=10",
     "train.progress=false", "train.frames_per_batch=10", "train.learning_starts=10", "train.updates_per_batch=1",
     "replay.batch_size=4", "eval.episodes=1", "eval.every_frames=200", "train.total_frames=1000000",
     "train.max_minutes=null", "checkpoint.every_frames=0", "checkpoint.every_minutes=null",
