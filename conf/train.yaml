@@ -8,7 +8,7 @@
 defaults:
   - train_schema
   - _self_
-  - env: case1
+  - env: train
   - obs: full
   - agent: multistep
   - logger: wandb
@@ -23,7 +23,8 @@ env:
   # run drew env seed 0's geometries whatever its `seed`). `env.seed=<n>` still sets it apart.
   seed: ${seed}
 
-# The default experiment: sized for a 60-minute budget on a 2-core CPU machine
+# The default experiment: the paper's protocol (env=train: the full training distribution, = test case
+# 3's; test on case1..case3), sized for a 60-minute budget on a 2-core CPU machine
 # (train.max_minutes=60; a run alone on such a machine collects 1.26x faster with
 # collector.num_collectors=2, scripts/touch_solo.sh). The paper's own setting is experiment=paper.
 # Measured on case 2 (docs/results/learning.md): a smaller tactile encoder than the
@@ -48,7 +49,10 @@ loss:
 exploration:
   exp_episodes: 150.0
 train:
-  updates_per_batch: 6
+  # 18 gradient steps per 50-decision batch (was 6 before 2026-12-25): the learner was starved. On
+  # env=train, side by side, seeds 0 and 1, 18 beat 6 by 16-27 points at 60 min (seed 0) and at 25 min
+  # (seed 1, idle host), paired p <= 0.011 (docs/results/learning_efficiency.md).
+  updates_per_batch: 18
   async_collection: true
 checkpoint:
   every_frames: 0

@@ -63,7 +63,8 @@ def test_every_combination_composes(hydra_conf):
 def test_defaults(hydra_conf):
     cfg = _compose()
     assert cfg.agent.name == "multistep" and cfg.env.tau == 8 and cfg.env.obs == "full"
-    assert cfg.env.name == "case1"
+    assert cfg.env.name == "train"  # the paper's protocol
+    assert cfg.train.updates_per_batch == 18  # docs/results/learning_efficiency.md
     assert cfg.optim.name == "rmsprop"
     assert cfg.logger.backend == "wandb" and cfg.logger.offline is True
     assert cfg.train.max_minutes == 60.0

@@ -105,7 +105,7 @@ def test_training_validation_logs_a_video_to_wandb(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1", WANDB_MODE="offline")
     out = subprocess.run(
         [sys.executable, "-m", "velcro_rl.train", "experiment=smoke", "logger=wandb", "train.total_frames=20",
-         "eval.episodes=1", "eval.video=true", "+env.task_kwargs.max_actions=6", "checkpoint.every_frames=0",
+         "env=case1", "eval.episodes=1", "eval.video=true", "+env.task_kwargs.max_actions=6", "checkpoint.every_frames=0",
          "train.progress=false", f"hydra.run.dir={run_dir}"],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=230)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -119,7 +119,7 @@ def test_sigkill_then_resume_continues_exactly(tmp_path):
         assert s == sorted(set(s)), f"{name}: duplicated steps {s}"
     updates = [v for _, v in scalars["train/updates"]]
     assert updates == sorted(updates), "update counter went backwards across the resume"
-    eval_steps = [s for s, _ in scalars["eval/case1/eta"]]
+    eval_steps = [s for s, _ in scalars["eval/train/eta"]]  # the default env
     # periodic evaluations every 60 decisions across the kill and the resume (the killed run's
     # evaluations after its checkpoint were cut, the resumed one kept the schedule), then one at the end
     assert all(b - a >= 60 for a, b in zip(eval_steps[:-2], eval_steps[1:-1])), eval_steps

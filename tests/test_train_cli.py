@@ -151,7 +151,7 @@ def test_smoke_cli(smoke_run):
     scalars = read_csv_scalars(run_dir / "logs")
     steps = [s for s, _ in scalars["train/epsilon"]]
     assert steps == list(range(20, 201, 20))
-    assert [s for s, _ in scalars["eval/case1/eta"]] == [200]
+    assert [s for s, _ in scalars["eval/train/eta"]] == [200]  # the default env: train
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert [e["frames"] for e in events if e["event"] == "checkpoint"] == [100, 200]
 
