@@ -70,13 +70,17 @@ class PretrainedAgent:
         primer = self.qnet.make_primer()
         return make_eval_env(cfg, list(geometries), norm_state=self.norm_state,
                              policy_primers=[primer] if primer is not None else [],
-                             geometry_loader=geometry_loader(resolve_loader(env_factory), cfg.task_kwargs))
+                             geometry_loader=geometry_loader(resolve_loader(self._loader(env_factory)), cfg.task_kwargs))
 
     def evaluate(self, geometries: Sequence[Any], seed: int = 0, env_factory: str | None = None,
                  progress: bool = False) -> list[EpisodeResult]:
         """Greedy episodes on ``geometries``: the same episodes as ``python -m velcro_rl.evaluate``."""
         return run_qnet_episodes(self.qnet, self.env_cfg, list(geometries), self.norm_state,
-                                 resolve_loader(env_factory), seed=seed, progress=progress)
+                                 resolve_loader(self._loader(env_factory)), seed=seed, progress=progress)
+
+    def _loader(self, env_factory: str | None) -> str | None:
+        """``env_factory``, else the one the agent was trained through (its extra inputs come from it)."""
+        return env_factory if env_factory is not None else self.info.get("env_factory")
 
 
 def agent_folder(name_or_path: str | os.PathLike) -> Path:
@@ -102,7 +106,8 @@ def load(name_or_path: str | os.PathLike, device: str = "cpu") -> PretrainedAgen
     qnet.eval()
     info = {"checkpoint": str(ckpt), "agent": cfg["agent"]["name"], "obs": cfg["env"]["obs"],
             "tau": cfg["env"]["tau"], "train_env": cfg["env"]["name"], "counters": state.get("counters"),
-            "exp_name": state.get("exp_name"), "last_eval": state.get("last_eval")}
+            "exp_name": state.get("exp_name"), "last_eval": state.get("last_eval"),
+            "env_factory": cfg.get("env_factory")}
     return PretrainedAgent(qnet, to_dataclass(EnvConfig, cfg["env"]), state["norm_state"], info)
 
 

@@ -49,6 +49,12 @@ BOUNDARY_DIRECTION = "boundary_direction"
 """[3] unit surface tangent at the boundary pointing toward the part still attached."""
 PRIVILEGED_KEYS = (BOUNDARY_POINT, BOUNDARY_NORMAL, BOUNDARY_DIRECTION)
 
+BOUNDARY_ESTIMATE = "boundary_estimate"
+"""[9] the shipped tactile estimator's estimate of the boundary from touch (not privileged): the point
+relative to the gripper (m), the outward normal and the direction toward the attached part (unit
+vectors), world frame. Present only through ``velcro_rl.baselines.boundary_input.load``."""
+BOUNDARY_ESTIMATE_DIM = 9
+
 # Camera image, present only with ``camera_size > 0`` (the vision-greedy baseline).
 RGBD = "rgbd"
 """[4, size, size] float32 from the fixed camera :data:`CAMERA`: RGB in [0, 1], then depth (m);

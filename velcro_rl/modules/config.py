@@ -22,6 +22,9 @@ class QNetConfig:
     Attributes:
         use_tactile: read ``"tactile"``/``"tactile_mask"`` (False for the ``no_force`` ablation).
         use_position: read ``"position"`` (False for the ``no_position`` ablation).
+        use_boundary_estimate: also read ``"boundary_estimate"`` ``[9]``, the shipped tactile
+            estimator's boundary (beyond the paper; the env must come from
+            ``velcro_rl.baselines.boundary_input.load``).
         recurrent: LSTM over decisions (False = the reactive agent: no memory, no primer).
         tactile_lstm_hidden: hidden size of the LSTM over the samples of one macro-step (code: 234).
         tactile_hidden: width of the first linear layer after the tactile LSTM (code: 512).
@@ -44,6 +47,7 @@ class QNetConfig:
 
     use_tactile: bool = True
     use_position: bool = True
+    use_boundary_estimate: bool = False
     recurrent: bool = True
     tactile_lstm_hidden: int = 234
     tactile_hidden: int = 512
@@ -66,6 +70,9 @@ class QNetConfig:
             raise ValueError("QNetConfig: at least one of use_tactile / use_position must be True")
         if len(self.mlp_hidden) == 0:
             raise ValueError("QNetConfig.mlp_hidden needs at least one layer")
+        if self.use_boundary_estimate and self.symmetry != "none":
+            raise ValueError("QNetConfig: use_boundary_estimate with symmetry=c4 is not supported (the "
+                             "estimate's vectors are not turned with the other inputs)")
 
 
 SCHEDULES = ("linear", "exponential", "constant")

@@ -6,7 +6,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import LSTMModule, QValueModule
 
-from velcro_rl.envs.spec import POSITION
+from velcro_rl.envs.spec import BOUNDARY_ESTIMATE, BOUNDARY_ESTIMATE_DIM, POSITION
 from velcro_rl.modules.config import QNetConfig
 from velcro_rl.modules.layers import ConcatMLP, DuelingHead
 from velcro_rl.modules.tactile import TACTILE_FEATURE, TactileEncoder
@@ -25,8 +25,8 @@ class QNetwork(TensorDictSequential):
     """Q-network: ``[tactile encoder] -> trunk -> [LSTM over decisions] -> head -> QValueModule``.
 
     In keys: ``"tactile"``, ``"tactile_mask"`` (if ``cfg.use_tactile``), ``"position"`` (if
-    ``cfg.use_position``); recurrent only: ``"is_init"``, ``"recurrent_state_h"``,
-    ``"recurrent_state_c"`` (``[..., 1, lstm_hidden]``, from :meth:`make_primer`).
+    ``cfg.use_position``), ``"boundary_estimate"`` (if ``cfg.use_boundary_estimate``); recurrent only:
+    ``"is_init"``, ``"recurrent_state_h"``, ``"recurrent_state_c"`` (``[..., 1, lstm_hidden]``, from :meth:`make_primer`).
     Out keys: ``"action_value"`` ``[..., A]``, ``"chosen_action_value"`` ``[..., 1]`` (greedy value),
     ``"action"`` one-hot ``[..., A]``; intermediates ``"tactile_feature"``, ``"q_embedding"``,
     ``"q_memory"``; recurrent only: ``("next", "recurrent_state_h"/"_c")``.
@@ -117,6 +117,9 @@ def value_modules(cfg: QNetConfig) -> list[TensorDictModule]:
     if cfg.use_position:
         trunk_keys.append(POSITION)
         width += cfg.position_dim
+    if cfg.use_boundary_estimate:
+        trunk_keys.append(BOUNDARY_ESTIMATE)
+        width += BOUNDARY_ESTIMATE_DIM
     trunk = ConcatMLP(width, cfg.mlp_hidden, cfg.norm)
     modules.append(TensorDictModule(trunk, in_keys=trunk_keys, out_keys=[Q_EMBEDDING]))
     head_in_key, head_width = Q_EMBEDDING, trunk.out_features
