@@ -77,7 +77,9 @@ def test_sim_speed_quick_times_whole_episodes(policy):
     for key in ("load_s", "reset_s", "action_ms", "episode_s_computed", "mj_step_us", "mujoco_steps_per_action",
                 "strip_solves_per_action", "strip_solve_ms"):
         assert key in case, key
-    assert case["action_ms"] > 0 and case["mj_step_us"] > 0
+    # "an action costs milliseconds on one CPU core" (README): a few ms on a quiet core, tens on a loaded
+    # one; 100 ms would be a regression of the solver's order
+    assert 0 < case["action_ms"] < 100 and 0 < case["mj_step_us"] < 1000
     assert case["max_actions"] == 4 and case["episodes_measured"] >= 2
     assert 1 <= case["episode_measured_actions"] <= 4
     # a measured episode holds its reset and at least one full-cost action

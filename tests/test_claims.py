@@ -150,3 +150,19 @@ def test_console_scripts_evaluate_and_report_on_the_real_simulator(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     table = (tmp_path / "report" / "table1.md").read_text()
     assert "| Geom-greedy (full obs.) | 100 % (100 %) |" in table, table
+
+
+def test_the_named_environments_are_the_readmes_and_train_is_case_3s_distribution():
+    """README: names flat, tilted, cylinder, cuboid, case1..case3, train (= case 3's distribution)."""
+    import re
+
+    from velcro_rl.envs import DISTRIBUTIONS, names
+
+    readme = (ROOT / "README.md").read_text()
+    line = re.search(r"^- Names: (.*?)\(= case 3's", readme, flags=re.M | re.S).group(1)
+    assert sorted(re.findall(r"`(\w+)`", line)) == names()
+    assert DISTRIBUTIONS["train"] is DISTRIBUTIONS["case3"]
+    a, b = load("train", seed=7), load("case3", seed=7)  # the same draws, episode for episode
+    for _ in range(3):
+        a.reset(), b.reset()
+        assert a.task.geometry == b.task.geometry

@@ -53,6 +53,9 @@ def test_each_episode_ran_on_its_test_set_geometry(path):
         if not same:
             wrong.append(int(episode["index"]))
     assert not wrong, f"{path}: episodes {wrong[:10]} (of {len(wrong)}) are not on test case {report['case']}'s geometry"
+    # "the first N geometries": the episodes are geometries 0..N-1, each once
+    indices = sorted(int(e["index"]) for e in report["episodes"])
+    assert indices == list(range(len(indices))), f"{path}: the episodes are not the test set's first {len(indices)}"
 
 
 def _same(a, b, where: str = "") -> list[str]:
