@@ -98,3 +98,42 @@ def test_worker_index_transform_marks_every_entry():
     data = env.rollout(5)
     assert (data["worker_index"] == 3).all() and (data["next", "worker_index"] == 3).all()
     assert env.observation_spec["worker_index"].shape == (1,)
+
+
+@pytest.mark.timeout(600)
+def test_the_learners_weights_and_epsilon_reach_the_remote_workers(tmp_path):
+    """The trainer's Ray collector (real simulator, two remote workers): after the learner makes its
+    Q-network prefer one action and sets epsilon to 0, every decision the workers then collect is that
+    action; with epsilon 1, the workers explore again. Both go through ``update_policy_weights_``."""
+    from velcro_rl.train import Trainer
+
+    cfg = {"env": {"name": "case2", "tau": 1, "obs": "no_force", "norm_steps": 10, "task_kwargs": {"max_actions": 12}},
+           "tau": 1, "agent": {"name": "reactive", "qnet": {"recurrent": False, "use_tactile": False,
+                                                            "mlp_hidden": [8]}},
+           "collector": {"backend": "ray", "num_collectors": 2}, "train": {"frames_per_batch": 20, "progress": False},
+           "eval": {"every_frames": 0, "episodes": 1}, "checkpoint": {"every_frames": 0}, "logger": {"backend": "none"}}
+    trainer = Trainer(cfg, run_dir=tmp_path)
+    trainer.build()
+    try:
+        head = [m for m in trainer.qnet.modules() if isinstance(m, torch.nn.Linear) and m.out_features == 6][-1]
+        greedy = trainer.explore_policy[-1]
+
+        def actions_after_update() -> torch.Tensor:
+            trainer.collector.update_policy_weights_()
+            batches = []
+            for batch in trainer.collector:  # batches in flight may predate the update: skip two
+                batches.append(batch)
+                if len(batches) == 3:
+                    break
+            return batches[-1]["action"].reshape(-1, 6).argmax(-1)
+
+        with torch.no_grad():
+            head.weight.zero_()
+            head.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 10.0, 0.0, 0.0]))  # the network wants action 3
+            greedy.eps.fill_(0.0)
+        assert set(actions_after_update().tolist()) == {3}
+        with torch.no_grad():
+            greedy.eps.fill_(1.0)
+        assert len(set(actions_after_update().tolist())) >= 3  # random again: the new epsilon arrived
+    finally:
+        trainer.close()
