@@ -254,21 +254,26 @@ def test_burn_in_warms_state_and_is_excluded_from_loss():
     assert torch.all(grad[:, :2] == 0) and grad[:, 2:].abs().sum() > 0
 
 
-def test_training_step_reduces_loss_on_fixed_batch():
-    torch.manual_seed(0)
-    q = small_q()
-    data, _, _ = collected_episode(q, B=4, T=6, seed=2)
-    loss, updater = make_loss(q, DQNConfig(hard_period=10_000))
+def _fit_fixed_batch(loss, updater, data, steps: int = 40) -> list[float]:
+    """The loss of each of ``steps`` Adam updates on the same batch (the target frozen unless its period comes)."""
     opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
-    first = None
-    for _ in range(40):
+    losses = []
+    for _ in range(steps):
         out = loss(data.clone())
         opt.zero_grad()
         out["loss"].backward()
         opt.step()
         updater.step()
-        first = out["loss"].item() if first is None else first
-    assert out["loss"].item() < 0.3 * first
+        losses.append(out["loss"].item())
+    return losses
+
+
+def test_training_step_reduces_loss_on_fixed_batch():
+    torch.manual_seed(0)
+    q = small_q()
+    data, _, _ = collected_episode(q, B=4, T=6, seed=2)
+    losses = _fit_fixed_batch(*make_loss(q, DQNConfig(hard_period=10_000)), data)
+    assert losses[-1] < 0.3 * losses[0]
 
 
 def _flat(params):
@@ -494,15 +499,7 @@ def test_make_loss_passes_the_target_options_and_trains_with_them():
     data, _, _ = collected_episode(q, B=4, T=8, seed=3)
     loss, updater = make_loss(q, DQNConfig(n_step=3, complete_targets=True, value_rescale=True, hard_period=10_000))
     assert loss.complete_targets and loss.value_rescale and loss.n_step == 3
-    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
-    losses = []
-    for _ in range(40):
-        out = loss(data.clone())
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-        updater.step()
-        losses.append(out["loss"].item())
+    losses = _fit_fixed_batch(loss, updater, data)
     assert losses[-1] < 0.3 * losses[0]
 
 

@@ -19,7 +19,7 @@ from absl.testing import absltest
 from dm_env import test_utils
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_resume import _tiny_cfg
+from test_pretrained import trained_run  # noqa: F401 (a fixture: the tiny real-simulator run)
 
 from velcro_rl import pretrained
 from velcro_rl.envs import TaskParams, load, spec, test_set
@@ -145,21 +145,9 @@ def test_a_corrupt_or_foreign_recording_is_refused_by_name(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def trained_agent(tmp_path_factory):
-    """A tiny real-simulator run (multi-step agent, 20 decisions), exported as an agent folder."""
-    from velcro_rl.training.trainer import Trainer
-
-    run_dir = tmp_path_factory.mktemp("run")
-    cfg = _tiny_cfg(run_dir, frames=20)
-    cfg.pop("env_factory")
-    cfg["env"] = {"name": "case2", "tau": 2, "norm_steps": 10}
-    cfg["train"].update({"learning_starts": 10, "updates_per_batch": 1})
-    trainer = Trainer(cfg, run_dir=run_dir)
-    try:
-        trainer.run()
-    finally:
-        trainer.close()
-    return pretrained.load(pretrained.export(run_dir, run_dir / "agent"))
+def trained_agent(trained_run, tmp_path_factory):
+    """The tiny real-simulator run of tests/test_pretrained.py, exported as an agent folder."""
+    return pretrained.load(pretrained.export(trained_run, tmp_path_factory.mktemp("agent") / "agent"))
 
 
 def test_a_trained_agent_gets_the_simulated_outcomes_through_the_robot_env(trained_agent):
