@@ -224,7 +224,7 @@ class RobotEnv(control.Environment):
 
     def _to_frame(self, vectors: np.ndarray) -> np.ndarray:
         """World row vectors ``[..., 3]`` in the agent's frame (``frames.to_frame`` for quarter turns)."""
-        if self._frame is None or np.array_equal(self._frame, np.eye(3)):
+        if np.array_equal(self._frame, np.eye(3)):
             return np.array(vectors, dtype=float)
         return np.asarray(vectors) @ self._frame
 

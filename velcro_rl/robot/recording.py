@@ -114,7 +114,7 @@ class EpisodeRecording:
         """``ValueError`` naming the first array whose shape disagrees with the others."""
         a = self.moves
         n = self.wrenches.shape[1] if self.wrenches.ndim == 3 else -1
-        expected = {"start_pose": (6,), "displacements": (a, 3), "durations": (a,), "wrenches": (a, n, 12),
+        expected = {"displacements": (a, 3), "durations": (a,), "wrenches": (a, n, 12),
                     "timestamps": (a, n), "holding": (a,), "success": (a,), "diverged": (a,), "poses": (a, 6),
                     "peeled": (a,)}
         for name, shape in expected.items():
