@@ -13,7 +13,8 @@ A plain TorchRL script (no Hydra, no velcro simulator) that reuses three of velc
 
 Run ``python examples/macro_drqn_cartpole.py --frames 20000`` to train (a few minutes on a CPU; the
 greedy return climbs from ~10 toward the 500 limit); the CI test runs it with a tiny budget. The last
-stdout line is JSON with the greedy evaluation return.
+stdout line is JSON with the greedy evaluation return, the mean TD loss of the first and the last 10
+updates, and the decisions by the number of steps their action was repeated.
 """
 
 from __future__ import annotations
@@ -107,9 +108,10 @@ def main(argv=None) -> dict:
     replay = SequenceReplay(ReplayConfig(capacity=max(args.frames, 100), slice_len=8, batch_size=32))
     collector = Collector(env, policy, frames_per_batch=50, total_frames=args.frames)
 
-    frames, losses = 0, []
+    frames, losses, macro_steps = 0, [], torch.zeros(args.tau + 1, dtype=torch.long)
     for batch in collector:
         frames += batch.numel()
+        macro_steps += torch.bincount(batch["next", "macro_steps"].flatten(), minlength=args.tau + 1)
         schedule.step(frames=batch.numel())
         replay.extend(batch)
         if len(replay) >= 200:
@@ -127,6 +129,11 @@ def main(argv=None) -> dict:
 
     result = {"example": "macro_drqn_cartpole", "frames": frames, "updates": len(losses),
               "final_loss": losses[-1] if losses else None,
+              # mean TD loss of the first and the last 10 updates
+              "loss_start": sum(losses[:10]) / len(losses[:10]) if losses else None,
+              "loss_end": sum(losses[-10:]) / len(losses[-10:]) if losses else None,
+              # decisions by the number of steps their action was repeated (1 .. tau)
+              "macro_steps": {k: int(n) for k, n in enumerate(macro_steps.tolist()) if n},
               "greedy_return": greedy_return(env, qnet, args.eval_episodes, 500)}
     print(json.dumps(result))
     return result

@@ -11,12 +11,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_macro_drqn_cartpole_example_trains_and_evaluates():
-    proc = subprocess.run([sys.executable, "examples/macro_drqn_cartpole.py", "--frames", "500", "--eval-episodes", "2"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    """1,000 decisions (68 updates) fit the TD targets: the mean loss of the last 10 updates is under a
+    fifth of the first 10's (measured 24-29x lower on seeds 0-2); most decisions repeat their action
+    tau = 2 times, none more. That the greedy return grows is not asserted: at this budget (no target
+    copy yet) it stays ~10 (8.5-10 on seeds 0-2; 3,000 decisions gave 10-21, 6,000 still 9.4 on seed 0)."""
+    frames = 1000
+    proc = subprocess.run([sys.executable, "examples/macro_drqn_cartpole.py", "--frames", str(frames),
+                           "--eval-episodes", "2"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert result["frames"] == 500 and result["updates"] > 0
-    assert result["final_loss"] is not None and result["final_loss"] >= 0 and result["greedy_return"] >= 1
+    # 4 updates per 50-decision batch once the replay holds 200 decisions (68 on seeds 0-2): the first
+    # and the last 10 updates are apart
+    assert result["frames"] == frames and result["updates"] % 4 == 0 and result["updates"] >= 40, result
+    assert result["loss_end"] < result["loss_start"] / 5, result
+    counts = {int(k): n for k, n in result["macro_steps"].items()}
+    assert set(counts) <= {1, 2} and sum(counts.values()) == frames and counts.get(2, 0) > 0.8 * frames, counts
 
 
 def test_macro_action_transform_accepts_vector_observations():

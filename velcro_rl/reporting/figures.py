@@ -16,13 +16,29 @@ from velcro_rl.reporting.tables import table1_rows
 from velcro_rl.training.logger import read_csv_scalars
 
 
-def fig5(agg: dict, path: Path) -> Path:
-    """100 % stacked bars of the peeled fraction per method, one panel per test case."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(fig, path: Path, dpi: int) -> Path:
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
+    return path
+
+
+def fig5(agg: dict, path: Path) -> Path:
+    """100 % stacked bars of the peeled fraction per method, one panel per test case (a PNG)."""
+    return _save(fig5_figure(agg), path, dpi=120)
+
+
+def fig5_figure(agg: dict):
+    """The matplotlib Figure of :func:`fig5` (open: the caller closes it)."""
+    plt = _pyplot()
     rows = table1_rows(agg)
     fig, axes = plt.subplots(1, len(CASES), figsize=(4.2 * len(CASES), 0.35 * len(rows) + 1.6), sharey=True)
     colours = plt.get_cmap("viridis")(np.linspace(0.1, 0.9, len(PEELED_BIN_LABELS)))
@@ -39,9 +55,7 @@ def fig5(agg: dict, path: Path) -> Path:
         ax.invert_yaxis()
     np.atleast_1d(axes)[-1].legend(title="peeled", fontsize=7, title_fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def read_run_curves(run_dir: Path) -> dict | None:
@@ -87,12 +101,13 @@ def _smooth(x: np.ndarray, y: np.ndarray, grid: np.ndarray, window: float) -> np
 
 
 def training_curves(curves: Sequence[dict], path: Path) -> Path:
-    """Success and return against episodes and wall time; mean line and range over runs per group."""
-    import matplotlib
+    """Success and return against episodes and wall time; mean line and range over runs per group (a PNG)."""
+    return _save(training_curves_figure(curves), path, dpi=110)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def training_curves_figure(curves: Sequence[dict]):
+    """The matplotlib Figure of :func:`training_curves` (open: the caller closes it)."""
+    plt = _pyplot()
     groups: dict[str, list[dict]] = defaultdict(list)
     for c in curves:
         groups[c["group"]].append(c)
@@ -113,19 +128,18 @@ def training_curves(curves: Sequence[dict], path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def checkpoint_success_figure(curves: Sequence[dict], path: Path) -> Path:
     """Greedy test success against training minutes, one panel per test case: each run thin, each
-    arm's mean over its runs (at the runs' checkpoints, matched by order) thick."""
-    import matplotlib
+    arm's mean over its runs (at the runs' checkpoints, matched by order) thick (a PNG)."""
+    return _save(checkpoint_success_plot(curves), path, dpi=110)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def checkpoint_success_plot(curves: Sequence[dict]):
+    """The matplotlib Figure of :func:`checkpoint_success_figure` (open: the caller closes it)."""
+    plt = _pyplot()
     cases = sorted({c for curve in curves for c in curve["cases"]})
     arms: dict[str, list[dict]] = defaultdict(list)
     for curve in curves:
@@ -153,6 +167,4 @@ def checkpoint_success_figure(curves: Sequence[dict], path: Path) -> Path:
     axes[0][0].set_ylabel("greedy success (%)")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
