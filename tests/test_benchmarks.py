@@ -473,3 +473,27 @@ def test_compare_arms_pairs_the_same_seed_and_geometries(tmp_path):
     assert (first["both"], first["a_only"], first["b_only"], first["neither"]) == (1, 0, 3, 0)
     assert first["sign_test_p"] == 0.25  # 3 discordant pairs, all one way: 2 * (1/2)^3
     assert (second["a_only"], second["b_only"], second["eta"]) == (0, 1, [0.5, 0.75])
+
+
+def test_by_kind_splits_case_3_by_the_test_sets_surfaces(tmp_path):
+    """studies/learning/by_kind.py: tactile-greedy's committed case-3 episodes split into the first 100
+    geometries' flats and cylinders (test_set(3)), adding up to its summary; a file whose geometry
+    disagrees with the test set is refused, as is a file of another case."""
+    _add_script_dirs()
+    import by_kind
+
+    kinds = by_kind._kinds(100)
+    committed = REPO / "results" / "baselines" / "tactile_greedy_case3.json"
+    (row,) = by_kind.rows(committed, kinds)
+    episodes = sorted(json.loads(committed.read_text())["episodes"], key=lambda e: e["index"])[:100]
+    assert row["flat"][1] + row["cylinder"][1] == 100 and row["flat"][1] == kinds.count("flat")
+    assert row["flat"][0] + row["cylinder"][0] == sum(e["success"] for e in episodes)
+    assert row["cylinder"][0] == sum(e["success"] for e in episodes if e["geometry"]["kind"] == "cylinder")
+    tampered = json.loads(committed.read_text())
+    first_flat = next(e for e in tampered["episodes"] if kinds[e["index"]] == "flat")
+    first_flat["geometry"]["kind"] = "cylinder"
+    (tmp_path / "t.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match=f"episode {first_flat['index']} is a cylinder"):
+        by_kind.rows(tmp_path / "t.json", kinds)
+    with pytest.raises(ValueError, match="case 2, not case 3"):
+        by_kind.rows(REPO / "results" / "baselines" / "tactile_greedy_case2.json", kinds)
