@@ -37,7 +37,7 @@ def rows(path: Path, kinds: list[str]) -> list[dict]:
     data = json.loads(path.read_text())
     if "points" in data:  # checkpoint_curve.py
         return [{"file": path.name, "minutes": round(p["minutes"], 1), "decisions": p["decisions"],
-                 **{k: v for k, v in split(p["cases"]["3"]["success"], kinds).items()}} for p in data["points"]]
+                 **split(p["cases"]["3"]["success"], kinds)} for p in data["points"]]
     if data.get("case") != 3:
         raise ValueError(f"{path}: an evaluation of case {data.get('case')}, not case 3")
     episodes = sorted(data["episodes"], key=lambda e: e["index"])[: len(kinds)]
