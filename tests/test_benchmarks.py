@@ -86,6 +86,20 @@ def test_sim_speed_quick_times_whole_episodes(policy):
     assert case["episode_measured_max_s"] >= case["episode_measured_s"] > case["reset_s"]
 
 
+@pytest.mark.timeout(300)
+def test_strip_step_parts_times_each_part_at_the_states_of_a_real_peel():
+    """The strip-step breakdown records a whole GeomGreedy peel's strip states and times every part
+    of a step at a few of them: both confirmation rules, one solve, the two triangular solves."""
+    result = _run("strip_step_parts.py", "--every", "400", "--repeats", "3", quick=False)
+    assert result["benchmark"] == "strip_step_parts" and result["case"] == 2
+    assert result["strip_steps"] > 900  # a whole peel: 15 strip steps per action
+    assert result["timed_states"] == len(range(200, result["strip_steps"], 400))
+    median = result["median"]
+    assert 0 < median["dofs"] <= 648  # the peeled part plus the 12-column window, at most the strip
+    for key in ("full_rule_us", "chord_rule_us", "one_solve_us", "banded_solve_us", "banded_solve6_us"):
+        assert 0 < median[key] < 1e5, key
+
+
 @pytest.mark.timeout(660)
 @pytest.mark.skipif(not (REPO / ".git").exists(), reason="needs the project's git checkout")
 def test_speed_side_by_side_runs_both_trees_and_cleans_up(tmp_path):

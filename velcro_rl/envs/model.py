@@ -65,6 +65,9 @@ class ModelParams:
     """N/m of each 2 cm in-plane link: 6 rows give the strip EA = 14.4 kN, a near-inextensible fabric."""
     surface_stiffness: float = 2.0e4
     strip_drag: float = 0.01
+    strip_chord_confirm: bool = False
+    """A chord step, not a full solve, confirms that a strip step has settled (``StripParams.chord_confirm``;
+    off by default until the simulator's figures are rerun with it)."""
     handle_mass: float = 0.1
     tab_half_size: tuple[float, float, float] = (0.02, 0.003, 0.025)
     gripper_mass: float = 1.0
@@ -115,7 +118,8 @@ class ModelParams:
                            hook_shear_break_length=self.hook_shear_break_length,
                            hook_damage_onset=self.hook_damage_onset, fold_opening=self.hook_fold_opening,
                            surface_stiffness=self.surface_stiffness,
-                           node_mass=self.strip_mass / self.num_hooks, drag=self.strip_drag)
+                           node_mass=self.strip_mass / self.num_hooks, drag=self.strip_drag,
+                           chord_confirm=self.strip_chord_confirm)
 
     @property
     def num_hooks(self) -> int:

@@ -34,6 +34,7 @@ import dataclasses
 
 import numpy as np
 
+from velcro_rl.envs import strip_hooks
 from velcro_rl.envs import strip_kernels as kernels
 
 
@@ -67,6 +68,15 @@ class StripParams:
     (measured: a 25 kN spike on the handle from a 60 N peel, docs/simulator.md)."""
     wrench_tolerance: float = 0.05
     """N: the solves stop once the force on the handle changes by less than this between two."""
+    chord_confirm: bool = False
+    """Confirm that a step has settled with a chord step (the next solve taken with the last solve's
+    factor: a forces pass and one banded solve) instead of a full solve (assembly, factorisation and
+    solve), wherever the chord step is the one a full solve's first pass would take (the same active
+    set, no line search). Most strip steps settle after one solve: in GeomGreedy peels a chord step
+    ends 93 % of them, and full solves per step fall from 2.4 to 1.3. The result differs from the
+    full rule's by about one settled solve (the handle's force by 0.12 N at the 99th percentile;
+    tests/test_envs.py). Off by default: it is a change of the physics at the tolerance's level, and
+    the simulator's figures have not been rerun with it (docs/simulator.md, "The chord rule")."""
     window_columns: int = 12
     """Attached columns beyond the first attached one that are solved for; the rest stay at their
     anchors (a hook's load decays over ~sqrt(link_stiffness / hook_stiffness) columns, 3.5 by
@@ -138,14 +148,17 @@ class Strip:
         self._handle_response = np.zeros((self._n, 6))  # d(node coordinates)/d(handle motion)
         self._handle_lever = 0.0
         self.last_passes = 0  # active-set passes of the last solve (a diagnostic)
-        self.last_iterations = 0  # linearised solves of the last step (a diagnostic)
+        self.last_iterations = 0  # full linearised solves of the last step (a diagnostic)
+        self.last_chorded = False  # whether a chord step confirmed the last step (a diagnostic)
 
     # ----------------------------------------------------------------------------------------------
     def step(self, handle_points: np.ndarray, handle_centre: np.ndarray, dt: float) -> None:
         """Advances the strip by ``dt`` with the handle's attachment points held at ``handle_points``:
         up to ``newton_iterations`` linearised solves (:meth:`solve_once`'s, each from where the last
-        one ended), until the force on the handle changes by less than ``wrench_tolerance``.
-        :attr:`last_iterations` says how many it took.
+        one ended), until the force on the handle changes by less than ``wrench_tolerance``; with
+        ``chord_confirm`` a chord step may confirm it instead of a last full solve.
+        :attr:`last_iterations` says how many full solves it took, :attr:`last_chorded` whether a
+        chord step ended it.
 
         One compiled call (``strip_kernels.strip_newton``): the same arithmetic as calling
         :meth:`solve_once` in that loop, without its Python calls, and only the last solve condenses
@@ -156,11 +169,12 @@ class Strip:
         self._update_fold(handle_points)
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
-        passes, solves = kernels.strip_newton(
+        passes, solves, chorded = kernels.strip_newton(
             *self._solve_inputs(handle_points, handle_centre, dt), self.params.newton_iterations,
-            self.params.wrench_tolerance, positions, self._handle_response, stiffness, wrench, self._band,
-            self._scratch_positions)
+            self.params.wrench_tolerance, self.params.chord_confirm, positions, self._handle_response, stiffness,
+            wrench, self._band, self._scratch_positions)
         self.last_iterations = solves
+        self.last_chorded = chorded
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
             return
@@ -189,8 +203,9 @@ class Strip:
         """
         positions = np.empty_like(self.positions)
         stiffness, wrench = np.empty((6, 6)), np.empty(6)
-        passes, _ = kernels.strip_newton(*self._solve_inputs(handle_points, handle_centre, dt), 1, 0.0, positions,
-                                         self._handle_response, stiffness, wrench, self._band, self._scratch_positions)
+        passes, _, _ = kernels.strip_newton(*self._solve_inputs(handle_points, handle_centre, dt), 1, 0.0, False,
+                                            positions, self._handle_response, stiffness, wrench, self._band,
+                                            self._scratch_positions)
         if passes == kernels.SINGULAR:
             self.positions = np.full_like(self.positions, np.nan)
             return False
@@ -252,7 +267,7 @@ class Strip:
         """
         p = self.params
         broken = np.empty(self.num_nodes, np.int64)
-        count = kernels.break_hooks(self.positions, self.anchors, self.normals, self.fold, self.attached, self.damage,
+        count = strip_hooks.break_hooks(self.positions, self.anchors, self.normals, self.fold, self.attached, self.damage,
                                     p.hook_break_length, p.hook_shear_break_length, p.hook_damage_onset, broken)
         return broken[:count]
 
@@ -262,7 +277,7 @@ class Strip:
         attached part: a peel angle over 90 degrees) with the strip's tangent there. Taken once per
         strip step, from the positions it starts from."""
         if self.params.fold_opening:
-            kernels.mark_folded_fronts(self.positions, self.attached, self._along, handle_points, self.rows, self.fold)
+            strip_hooks.mark_folded_fronts(self.positions, self.attached, self._along, handle_points, self.rows, self.fold)
 
     @property
     def finite(self) -> bool:

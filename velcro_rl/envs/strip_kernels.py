@@ -126,27 +126,17 @@ def solved_dofs(attached, rows, window_columns):
 
 
 @njit(**_JIT)
-def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage,
-                      anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
-                      slack_tolerance, max_node_step, line_search_above, line_search_steps, out_positions, band,
-                      h_tension, h_unit, h_length, h_factored):
-    """One linearised solve of :func:`strip_newton` for the leading ``n`` dofs,
-    with its active set, trust region and line search. Leaves ``band`` holding the factor of the
-    last pass and the handle links' state at ``x`` in ``h_tension`` / ``h_unit`` / ``h_length``
-    (``h_factored``: those counted taut in that factor), which :func:`_condense_handle` needs.
-    Returns the number of active-set passes, or SINGULAR."""
+def _strip_forces(x, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage, anchors,
+                  surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, force, tension, unit,
+                  length, h_tension, h_unit, h_length, depth, folding):
+    """Forces on the nodes at ``x`` (``force`` [3N]: links and handle links, tension-only as fabric
+    buckles; hooks; the surface penalty; gravity) and the state they were taken in: the links' and
+    handle links' tension, unit vector and length, each node's depth along its normal, and the
+    front nodes pushed toward the attached part (``folding``)."""
     nodes = x.shape[0]
-    ndof = 3 * nodes
-    kd = band.shape[1] - 1
     links = link_a.size
     rows = handle_nodes.size
-    drag_over_dt = drag / dt
-
-    # Forces at x: links and handle links (tension-only: fabric buckles), hooks, surface penalty, gravity.
-    force = np.zeros(ndof)
-    tension = np.empty(links)
-    unit = np.empty((links, 3))
-    length = np.empty(links)
+    force[:] = 0.0
     for s in range(links):
         a, b = link_a[s], link_b[s]
         t, ux, uy, uz, ln = _spring(x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2], rest[s], link_k, True)
@@ -163,8 +153,6 @@ def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_point
         h_unit[r, 0], h_unit[r, 1], h_unit[r, 2] = ux, uy, uz
         for c in range(3):
             force[3 * i + c] -= t * h_unit[r, c]
-    depth = np.empty(nodes)
-    folding = np.zeros(nodes, np.bool_)  # front nodes pushed toward the attached part at x
     for i in range(nodes):
         force[3 * i + 2] -= weight
         d = 0.0
@@ -189,6 +177,36 @@ def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_point
             if d < 0.0:
                 force[3 * i + c] -= surface_k * d * normals[i, c]
 
+
+@njit(**_JIT)
+def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage,
+                      anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
+                      slack_tolerance, max_node_step, line_search_above, line_search_steps, out_positions, band,
+                      h_tension, h_unit, h_length, h_factored, factored_links, factored_surface, factored_folding):
+    """One linearised solve of :func:`strip_newton` for the leading ``n`` dofs,
+    with its active set, trust region and line search. Leaves ``band`` holding the factor of the
+    last pass and the handle links' state at ``x`` in ``h_tension`` / ``h_unit`` / ``h_length``
+    (``h_factored``: those counted taut in that factor), which :func:`_condense_handle` needs, and
+    the rest of that factor's active set (``factored_links`` taut, ``factored_surface`` held on the
+    surface, ``factored_folding`` folded fronts), which :func:`_chord_step` checks against.
+    Returns the number of active-set passes, or SINGULAR."""
+    nodes = x.shape[0]
+    ndof = 3 * nodes
+    kd = band.shape[1] - 1
+    links = link_a.size
+    rows = handle_nodes.size
+    drag_over_dt = drag / dt
+
+    force = np.empty(ndof)
+    tension = np.empty(links)
+    unit = np.empty((links, 3))
+    length = np.empty(links)
+    depth = np.empty(nodes)
+    folding = factored_folding  # front nodes pushed toward the attached part at x (kept for the chord step)
+    _strip_forces(x, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage, anchors,
+                  surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, force, tension, unit,
+                  length, h_tension, h_unit, h_length, depth, folding)
+
     # Matrix c/dt + H (positive semi-definite part of the Hessian), re-solved with links the step
     # overstretched counted taut and nodes it pushed through the surface held on it (an active-set
     # iteration, rarely more than one pass; both only add stiffness, never force).
@@ -201,6 +219,8 @@ def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_point
     for _ in range(4):
         passes += 1
         h_factored[:] = h_active
+        factored_links[:] = active
+        factored_surface[:] = on_surface
         band[:] = 0.0
         for s in range(links):
             if active[s]:
@@ -368,10 +388,84 @@ def _handle_wrench(positions, handle_nodes, handle_points, handle_centre, handle
 
 
 @njit(**_JIT)
+def _chord_step(x, n, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest, attached, damage,
+                anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, slack_tolerance,
+                line_search_above, wrench_tolerance, band, factored_links, h_factored, factored_surface,
+                factored_folding, wrench_at_x, out_positions, out_wrench):
+    """The next solve of :func:`strip_newton` from ``x``, taken with the factor the last solve left
+    in ``band`` (a chord step: a forces pass and one banded solve, no assembly or factorisation),
+    and whether it confirms that the step has settled. True only if it is the step the next solve's
+    first pass would take with a fresher matrix: the active set at ``x`` is the factor's (links
+    within ``slack_tolerance`` of their rest length aside), the move is small enough that no line
+    search would run, no slack link is overstretched and no node is pushed through the surface; and
+    the handle's force at its end (``out_wrench``) is within ``wrench_tolerance`` of
+    ``wrench_at_x``. Writes its positions into ``out_positions``."""
+    nodes = x.shape[0]
+    links = link_a.size
+    rows = handle_nodes.size
+    force = np.empty(3 * nodes)
+    tension, unit, length = np.empty(links), np.empty((links, 3)), np.empty(links)
+    h_tension, h_unit, h_length = np.empty(rows), np.empty((rows, 3)), np.empty(rows)
+    depth = np.empty(nodes)
+    folding = np.empty(nodes, np.bool_)
+    _strip_forces(x, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage, anchors,
+                  surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, force, tension, unit,
+                  length, h_tension, h_unit, h_length, depth, folding)
+    for s in range(links):
+        # A link within slack_tolerance of its rest length may count either way: the solve's own
+        # active set lets a slack link stretch that far before it counts it taut (measured: without
+        # this leeway, links at rest in the attached part flip and 92 % of chord steps are refused).
+        if (tension[s] > TAUT_TENSION) != factored_links[s] and abs(length[s] - rest[s]) > slack_tolerance:
+            return False
+    for r in range(rows):
+        if (h_tension[r] > TAUT_TENSION) != h_factored[r]:
+            return False
+    for i in range(nodes):
+        if (depth[i] < 0.0) != factored_surface[i] or folding[i] != factored_folding[i]:
+            return False
+    delta = force[:n].copy()
+    banded_solve(band, delta, n)
+    largest = 0.0
+    for j in range(n):
+        largest = max(largest, abs(delta[j]))
+    if not largest <= line_search_above:  # NaN counts as too far
+        return False
+    out_positions[:] = x
+    for j in range(n):
+        out_positions[j // 3, j % 3] += delta[j]
+    for s in range(links):
+        if not factored_links[s]:
+            a, b = link_a[s], link_b[s]
+            _, _, _, _, ln = _spring(out_positions[b, 0] - out_positions[a, 0], out_positions[b, 1] - out_positions[a, 1],
+                                     out_positions[b, 2] - out_positions[a, 2], rest[s], link_k, True)
+            if ln > rest[s] + slack_tolerance:
+                return False
+    for r in range(rows):
+        if not h_factored[r]:
+            i = handle_nodes[r]
+            _, _, _, _, ln = _spring(out_positions[i, 0] - handle_points[r, 0], out_positions[i, 1] - handle_points[r, 1],
+                                     out_positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
+            if ln > handle_rest[r] + slack_tolerance:
+                return False
+    for i in range(nodes):
+        if not factored_surface[i]:
+            d = 0.0
+            for c in range(3):
+                d += (out_positions[i, c] - surface_points[i, c]) * normals[i, c]
+            if d < -slack_tolerance:
+                return False
+    _handle_wrench(out_positions, handle_nodes, handle_points, handle_centre, handle_rest, link_k, out_wrench)
+    for c in range(3):
+        if not abs(out_wrench[c] - wrench_at_x[c]) <= wrench_tolerance:
+            return False
+    return True
+
+
+@njit(**_JIT)
 def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_centre, handle_rest,
                  attached, damage, anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k,
                  weight, drag, slack_tolerance, max_node_step, line_search_above, line_search_steps, iterations,
-                 wrench_tolerance, out_positions, out_response, out_stiffness, out_wrench, band, scratch):
+                 wrench_tolerance, chord, out_positions, out_response, out_stiffness, out_wrench, band, scratch):
     """One strip step: up to ``iterations`` linearly implicit Euler solves of the strip with the
     handle's points held at ``handle_points``, each from where the last one ended, until the force on
     the handle changes by at most ``wrench_tolerance`` between two (``iterations=1``: one solve).
@@ -388,15 +482,24 @@ def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, hand
     sign of that push is taken at ``x``). The physics is documented in
     :class:`velcro_rl.envs.strip.Strip`.
 
-    Returns ``(passes, solves)``: the last solve's active-set passes, or SINGULAR if a solve's matrix
-    was not positive definite (then ``out_positions`` is undefined and the coupling outputs are left
-    as they were), and how many solves ran.
+    With ``chord``, each solve but the last is followed by a :func:`_chord_step`: the next solve
+    taken with this solve's factor. If it confirms that the step has settled, its positions and
+    force end the step (with the coupling condensed from that factor), and the step costs one
+    solve fewer than the rule without it, whose confirming solve is a full one.
+
+    Returns ``(passes, solves, chorded)``: the last solve's active-set passes, or SINGULAR if a
+    solve's matrix was not positive definite (then ``out_positions`` is undefined and the coupling
+    outputs are left as they were), how many (full) solves ran, and whether a chord step ended it.
     """
     rows = handle_nodes.size
+    nodes = x.shape[0]
     n = solved_dofs(attached, rows, window_columns)
     h_tension, h_unit, h_length = np.empty(rows), np.empty((rows, 3)), np.empty(rows)
     h_factored = np.empty(rows, np.bool_)
+    factored_links = np.empty(link_a.size, np.bool_)
+    factored_surface, factored_folding = np.empty(nodes, np.bool_), np.empty(nodes, np.bool_)
     wrench = np.empty(6)
+    chord_wrench = np.empty(6)
     previous = np.zeros(3)  # the last solve's force on the handle (read from the second on)
     source = x
     target = out_positions
@@ -405,9 +508,9 @@ def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, hand
                                    attached, damage, anchors, surface_points, normals, fold, link_k, hook_k,
                                    hook_shear_k, surface_k, weight, drag, slack_tolerance, max_node_step,
                                    line_search_above, line_search_steps, target, band, h_tension, h_unit, h_length,
-                                   h_factored)
+                                   h_factored, factored_links, factored_surface, factored_folding)
         if passes == SINGULAR:
-            return SINGULAR, solve
+            return SINGULAR, solve, False
         _handle_wrench(target, handle_nodes, handle_points, handle_centre, handle_rest, link_k, wrench)
         settled = solve > 1
         for c in range(3):
@@ -419,12 +522,24 @@ def strip_newton(x, window_columns, dt, link_a, link_b, rest, handle_nodes, hand
             out_wrench[:] = wrench
             if solve % 2 == 0:  # the last solve wrote into scratch
                 out_positions[:] = target
-            return passes, solve
-        previous[:] = wrench[:3]
+            return passes, solve, False
         # Solves alternate between the two buffers: odd ones write out_positions, even ones scratch.
+        following = scratch if solve % 2 == 1 else out_positions
+        if chord and _chord_step(target, n, link_a, link_b, rest, handle_nodes, handle_points, handle_centre,
+                                 handle_rest, attached, damage, anchors, surface_points, normals, fold, link_k, hook_k,
+                                 hook_shear_k, surface_k, weight, slack_tolerance, line_search_above,
+                                 wrench_tolerance, band, factored_links, h_factored, factored_surface,
+                                 factored_folding, wrench, following, chord_wrench):
+            _condense_handle(band, n, handle_nodes, handle_points, handle_centre, h_tension, h_unit, h_length,
+                             h_factored, link_k, out_response, out_stiffness)
+            out_wrench[:] = chord_wrench
+            if solve % 2 == 1:  # the chord step wrote into scratch
+                out_positions[:] = following
+            return passes, solve, True
+        previous[:] = wrench[:3]
         source = target
-        target = scratch if solve % 2 == 1 else out_positions
-    return SINGULAR, 0  # only for iterations < 1 (StripParams refuses it): no solve ran
+        target = following
+    return SINGULAR, 0, False  # only for iterations < 1 (StripParams refuses it): no solve ran
 
 
 @njit(**_JIT)
@@ -458,61 +573,3 @@ def predict(positions, response, motion, lever):
     for i in range(nodes):
         for c in range(3):
             positions[i, c] += scale * moves[3 * i + c]
-
-
-@njit(**_JIT)
-def mark_folded_fronts(positions, attached, along, handle_points, rows, out_fold):
-    """Writes ``out_fold`` [N, 3]: at each front node (attached, with its neighbour toward the handle
-    let go, or in the first column) whose flap leans toward the attached part (the link to that
-    neighbour, or to the handle's point, has a positive component along ``along``), the node's unit
-    tangent ``along``; zero elsewhere (see ``Strip._update_fold``)."""
-    out_fold[:] = 0.0
-    for i in range(positions.shape[0]):
-        first_column = i < rows
-        if not attached[i] or (not first_column and attached[i - rows]):
-            continue
-        lean = 0.0
-        for c in range(3):
-            behind = handle_points[i, c] if first_column else positions[i - rows, c]
-            lean += (behind - positions[i, c]) * along[i, c]
-        if lean > 0.0:
-            for c in range(3):
-                out_fold[i, c] = along[i, c]
-
-
-@njit(**_JIT)
-def break_hooks(positions, anchors, normals, fold, attached, damage, normal_break, shear_break, onset, out_broken):
-    """Advances the hooks' damage from their displacements and breaks, for good, those fully let go;
-    writes their indices into ``out_broken`` and returns how many.
-
-    A node's displacement is measured against its strength ellipsoid,
-    ``lam = sqrt((max(normal, 0) / normal_break)^2 + shear^2 / shear_break^2)``. Its hooks let go one
-    after another between ``lam = onset`` and ``lam = 1``: ``damage`` (the share gone, never
-    decreasing) becomes ``(lam - onset) / (1 - onset)``, and at ``lam >= 1`` the node is detached.
-    ``onset >= 1`` is the all-at-once snap. At a front node (``fold`` [N, 3] nonzero, see
-    :func:`strip_newton`) a displacement toward the attached part counts as opening, against
-    ``normal_break``.
-    """
-    count = 0
-    for i in range(positions.shape[0]):
-        if not attached[i]:
-            continue
-        normal = 0.0
-        folded = 0.0
-        total = 0.0
-        for c in range(3):
-            d = positions[i, c] - anchors[i, c]
-            normal += d * normals[i, c]
-            folded += d * fold[i, c]
-            total += d * d
-        folded = max(folded, 0.0)
-        shear2 = max(total - normal * normal - folded * folded, 0.0)
-        lam = math.sqrt((max(normal, 0.0) ** 2 + folded * folded) / normal_break ** 2 + shear2 / shear_break ** 2)
-        if lam >= 1.0:
-            attached[i] = False
-            damage[i] = 1.0
-            out_broken[count] = i
-            count += 1
-        elif lam > onset:
-            damage[i] = max(damage[i], (lam - onset) / (1.0 - onset))
-    return count
