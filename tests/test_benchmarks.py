@@ -100,6 +100,19 @@ def test_strip_step_parts_times_each_part_at_the_states_of_a_real_peel():
         assert 0 < median[key] < 1e5, key
 
 
+@pytest.mark.timeout(300)
+def test_decision_parts_splits_a_decision_into_simulator_policy_and_the_rest():
+    """The decision breakdown evaluates the shipped agent and splits each decision's time into the
+    simulator's step, the policy's forward pass and the rest, which add up to the whole."""
+    result = _run("decision_parts.py", "--episodes", "2", quick=False)
+    assert result["benchmark"] == "decision_parts" and result["episodes"] == 2
+    assert result["decisions"] >= 2
+    per = result["per_decision"]
+    assert per["physics_ms"] > 0 and per["policy_ms"] > 0 and per["rest_ms"] > 0
+    assert per["physics_ms"] + per["policy_ms"] + per["rest_ms"] == pytest.approx(per["decision_ms"])
+    assert result["decisions_per_s"] == pytest.approx(1e3 / per["decision_ms"])
+
+
 @pytest.mark.timeout(660)
 @pytest.mark.skipif(not (REPO / ".git").exists(), reason="needs the project's git checkout")
 def test_speed_side_by_side_runs_both_trees_and_cleans_up(tmp_path):
