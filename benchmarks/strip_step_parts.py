@@ -38,27 +38,30 @@ from _common import emit_json, machine_info
 from sim_speed import pin_to_one_cpu
 
 
-def record_peel(case: int, index: int):
-    """The strip, and copies of its compiled step's inputs at each strip step of one GeomGreedy peel."""
+def record_peel(case: int, index: int, chord: bool = False):
+    """One GeomGreedy peel of test geometry ``index`` of ``case`` (``chord``: under the chord rule):
+    the env it ran in, copies of the compiled strip step's inputs at each of its strip steps, and the
+    hooks it peeled."""
     from velcro_rl.baselines import GeomGreedy
     from velcro_rl.envs import load, test_set
 
-    env = load(test_set(case)[index], privileged=True, strip_chord_confirm=False)
+    env = load(test_set(case)[index], privileged=True, strip_chord_confirm=chord)
     strip, step, states = env.physics.strip, env.physics.strip.step, []
 
     def recording_step(handle_points, handle_centre, dt):
         handle_points = np.ascontiguousarray(handle_points, float)
         handle_centre = np.ascontiguousarray(handle_centre, float)
-        strip._update_fold(handle_points)
+        strip._update_fold(handle_points)  # the fold is part of the state the step starts from
         inputs = strip._solve_inputs(handle_points, handle_centre, dt)
         states.append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in inputs))
         step(handle_points, handle_centre, dt)
 
     strip.step = recording_step
-    policy, timestep = GeomGreedy(), env.reset()
+    policy, timestep, peeled = GeomGreedy(), env.reset(), 0.0
     while not timestep.last():
         timestep = env.step(policy(timestep))
-    return strip, states
+        peeled += timestep.reward
+    return env, states, peeled
 
 
 def median_call_us(call, repeats: int) -> float:
@@ -83,7 +86,8 @@ def main(argv=None) -> dict:
 
     from velcro_rl.envs import banded, strip_kernels
 
-    strip, states = record_peel(args.case, args.index)
+    env, states, _ = record_peel(args.case, args.index)
+    strip = env.physics.strip
     params = strip.params
     positions, scratch = np.empty_like(strip.positions), np.empty_like(strip.positions)
     response, stiffness, wrench = np.zeros((strip._n, 6)), np.empty((6, 6)), np.empty(6)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
+from pathlib import Path
 
 import dm_env
 import numpy as np
@@ -446,22 +448,6 @@ def test_compiled_newton_loop_is_the_solve_once_loop(fold):
     assert max(solves) >= 4
 
 
-def _record_strip_inputs(env) -> list[tuple]:
-    """Wraps ``env``'s strip so that each strip step records (copies of) the compiled step's inputs."""
-    strip, step, recorded = env.physics.strip, env.physics.strip.step, []
-
-    def recording_step(handle_points, handle_centre, dt):
-        handle_points = np.ascontiguousarray(handle_points, float)
-        handle_centre = np.ascontiguousarray(handle_centre, float)
-        strip._update_fold(handle_points)  # the fold is part of the state the step starts from
-        inputs = strip._solve_inputs(handle_points, handle_centre, dt)
-        recorded.append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in inputs))
-        step(handle_points, handle_centre, dt)
-
-    strip.step = recording_step
-    return recorded
-
-
 def test_chord_confirmation_matches_the_full_rule_on_a_real_peel():
     """The chord rule (``StripParams.chord_confirm``) ends a settled strip step one
     full solve early, and gives what the full rule gives from the same states to the tolerance of
@@ -471,20 +457,15 @@ def test_chord_confirmation_matches_the_full_rule_on_a_real_peel():
     by 0.0001 N at the median, 0.12 N at the 99th percentile (the rule's tolerance is 0.05 N per
     solve), at most 0.54 N; node positions by 0.7 mm at the 99th percentile. The same geometry
     peeled with the chord rule ends as with the full rule."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from strip_step_parts import record_peel  # the recorder of a peel's strip states
+
     from velcro_rl.envs import strip_kernels
 
-    geometry = test_set(2)[0]
-    full_env = load(geometry, privileged=True, strip_chord_confirm=False)
-    states = _record_strip_inputs(full_env)
-    outcomes = []
-    for env in (full_env, load(geometry, privileged=True, strip_chord_confirm=True)):
-        policy, timestep, peeled = GeomGreedy(), env.reset(), 0.0
-        while not timestep.last():
-            timestep = env.step(policy(timestep))
-            peeled += timestep.reward
-        outcomes.append((env.task.outcome, peeled))
-    assert outcomes[0] == outcomes[1]
-    assert outcomes[0][0] == spec.Outcome.SUCCESS
+    full_env, states, full_peeled = record_peel(2, 0)
+    chord_env, _, chord_peeled = record_peel(2, 0, chord=True)
+    assert (chord_env.task.outcome, chord_peeled) == (full_env.task.outcome, full_peeled)
+    assert full_env.task.outcome == spec.Outcome.SUCCESS
 
     strip = full_env.physics.strip
     params = strip.params

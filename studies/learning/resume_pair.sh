@@ -14,13 +14,7 @@ cd "$(dirname "$0")/../.."
 [ "$#" -ge 2 ] || { echo "usage: resume_pair.sh <seed> <minutes> [overrides]" >&2; exit 2; }
 seed="$1"; minutes="$2"; extra="${3:-}"
 half=$(python3 -c "print($minutes / 2)")
-repo="$(pwd)"
-code="${CODE:-$repo}"
-py="$repo/.venv/bin/python"
-export MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=offline
-# Linux schedules by session group (autogroup) before nice: `nice` on other work does not keep it off
-# the two cores. As root, give this run's session group priority (a no-op otherwise).
-{ echo -15 > /proc/self/autogroup; } 2>/dev/null || true
+source studies/learning/_common.sh  # repo, code, py, the environment, CPU priority, train_arm, curve_arm
 mkdir -p outputs/learning/resume results/learning/resume
 
 train() {  # <run dir> <max minutes> [more overrides]

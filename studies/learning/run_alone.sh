@@ -14,21 +14,10 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 [ "$#" -eq 4 ] || { echo "usage: run_alone.sh <seed> <minutes> <arm> <overrides>" >&2; exit 2; }
 seed="$1"; minutes="$2"; arm="$3"; overrides="$4"
-repo="$(pwd)"
-code="${CODE:-$repo}"
 cpu="${CPU:-1}"
-py="$repo/.venv/bin/python"
-export MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=offline
-# Autogroup: priority over other work on the host, as run_pair.sh does (a no-op unless root).
-{ echo -15 > /proc/self/autogroup; } 2>/dev/null || true
-out="$repo/outputs/learning/${arm}_s$seed"
-mkdir -p "$out" results/learning
-# shellcheck disable=SC2086  # the overrides are words
-(cd "$code" && taskset -c "$cpu" "$py" -m velcro_rl.train env=train seed="$seed" logger=csv train.progress=false \
-  train.total_frames=100000000 train.max_minutes="$minutes" checkpoint.every_frames=0 \
-  checkpoint.every_minutes=15 checkpoint.keep=20 checkpoint.save_replay=false \
-  run_dir="$out" hydra.run.dir="$out/hydra" $overrides) > "$out/train.log" 2>&1 \
-  || echo "arm $arm ended with an error: see $out/train.log" >&2
-"$py" studies/learning/checkpoint_curve.py "$out" --label "${arm}_s$seed" \
-  --out "results/learning/${arm}_s$seed.json" > "$out/curve.log" 2>&1
-tail -n 1 "$out/curve.log"
+source studies/learning/_common.sh  # repo, code, py, the environment, CPU priority, train_arm, curve_arm
+mkdir -p results/learning
+train_arm "$arm" "$overrides" taskset -c "$cpu" \
+  || echo "arm $arm ended with an error: see outputs/learning/${arm}_s$seed/train.log" >&2
+curve_arm "$arm"
+tail -n 1 "outputs/learning/${arm}_s$seed/curve.log"

@@ -14,24 +14,8 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 [ "$#" -eq 6 ] || { echo "usage: run_pair.sh <seed> <minutes> <arm A> <A overrides> <arm B> <B overrides>" >&2; exit 2; }
 seed="$1"; minutes="$2"
-repo="$(pwd)"
-code="${CODE:-$repo}"
-py="$repo/.venv/bin/python"
-export MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=offline
-# Linux schedules by session group (autogroup) before nice: `nice` on other work does not keep it off
-# the two cores. As root, give this run's session group priority (a no-op otherwise).
-{ echo -15 > /proc/self/autogroup; } 2>/dev/null || true
+source studies/learning/_common.sh  # repo, code, py, the environment, CPU priority, train_arm, curve_arm
 mkdir -p outputs/learning results/learning
-
-train_arm() {  # <arm> <overrides>
-  local out="$repo/outputs/learning/$1_s$seed"
-  mkdir -p "$out"
-  # shellcheck disable=SC2086  # the overrides are words
-  (cd "$code" && "$py" -m velcro_rl.train env=train seed="$seed" logger=csv train.progress=false \
-    train.total_frames=100000000 train.max_minutes="$minutes" checkpoint.every_frames=0 \
-    checkpoint.every_minutes=15 checkpoint.keep=20 checkpoint.save_replay=false \
-    run_dir="$out" hydra.run.dir="$out/hydra" $2) > "$out/train.log" 2>&1
-}
 
 train_arm "$3" "$4" & pid_a=$!
 train_arm "$5" "$6" & pid_b=$!
@@ -39,8 +23,7 @@ wait "$pid_a" || echo "arm $3 ended with an error: see outputs/learning/$3_s$see
 wait "$pid_b" || echo "arm $5 ended with an error: see outputs/learning/$5_s$seed/train.log" >&2
 
 for arm in "$3" "$5"; do
-  "$py" studies/learning/checkpoint_curve.py "outputs/learning/${arm}_s$seed" --label "${arm}_s$seed" \
-    --out "results/learning/${arm}_s$seed.json" > "outputs/learning/${arm}_s$seed/curve.log" 2>&1 &
+  curve_arm "$arm" &
 done
 wait
 tail -n 1 outputs/learning/*_s"$seed"/curve.log

@@ -15,13 +15,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 [ "$#" -ge 3 ] || { echo "usage: solo_run.sh <label> <seed> <minutes> [overrides]" >&2; exit 2; }
 label="$1"; seed="$2"; minutes="$3"; extra="${4:-}"
-repo="$(pwd)"
-code="${CODE:-$repo}"
-py="$repo/.venv/bin/python"
-export MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=offline
-# Linux schedules by session group (autogroup) before nice: `nice` on other work does not keep it off
-# the two cores. As root, give this run's session group priority (a no-op otherwise).
-{ echo -15 > /proc/self/autogroup; } 2>/dev/null || true
+source studies/learning/_common.sh  # repo, code, py, the environment, CPU priority, train_arm, curve_arm
 out="$repo/outputs/learning/solo/${label}_s$seed"
 mkdir -p "$out" results/learning/solo
 # shellcheck disable=SC2086  # the overrides are words

@@ -179,6 +179,47 @@ def _strip_forces(x, link_a, link_b, rest, handle_nodes, handle_points, handle_r
 
 
 @njit(**_JIT)
+def _active_set_grows(positions, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, surface_points,
+                      normals, link_k, slack_tolerance, taut, handle_taut, on_surface, grow):
+    """Whether ``positions`` overstretch a link or handle link counted slack (by more than
+    ``slack_tolerance``) or push a node not held on the surface through it (as deep). With ``grow``,
+    every such one joins its active set (``taut``, ``handle_taut``, ``on_surface``); without, the
+    sets are left as they are and the answer comes at the first one."""
+    grows = False
+    for s in range(link_a.size):
+        if not taut[s]:
+            a, b = link_a[s], link_b[s]
+            _, _, _, _, ln = _spring(positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1],
+                                     positions[b, 2] - positions[a, 2], rest[s], link_k, True)
+            if ln > rest[s] + slack_tolerance:
+                if not grow:
+                    return True
+                taut[s] = True
+                grows = True
+    for r in range(handle_nodes.size):
+        if not handle_taut[r]:
+            i = handle_nodes[r]
+            _, _, _, _, ln = _spring(positions[i, 0] - handle_points[r, 0], positions[i, 1] - handle_points[r, 1],
+                                     positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
+            if ln > handle_rest[r] + slack_tolerance:
+                if not grow:
+                    return True
+                handle_taut[r] = True
+                grows = True
+    for i in range(positions.shape[0]):
+        if not on_surface[i]:
+            d = 0.0
+            for c in range(3):
+                d += (positions[i, c] - surface_points[i, c]) * normals[i, c]
+            if d < -slack_tolerance:
+                if not grow:
+                    return True
+                on_surface[i] = True
+                grows = True
+    return grows
+
+
+@njit(**_JIT)
 def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, attached, damage,
                       anchors, surface_points, normals, fold, link_k, hook_k, hook_shear_k, surface_k, weight, drag,
                       slack_tolerance, max_node_step, line_search_above, line_search_steps, out_positions, band,
@@ -252,31 +293,9 @@ def _linearised_solve(x, n, dt, link_a, link_b, rest, handle_nodes, handle_point
         positions[:] = x
         for j in range(n):
             positions[j // 3, j % 3] += delta[j]
-        changed = False
-        for s in range(links):
-            if not active[s]:
-                a, b = link_a[s], link_b[s]
-                _, _, _, _, ln = _spring(positions[b, 0] - positions[a, 0], positions[b, 1] - positions[a, 1],
-                                         positions[b, 2] - positions[a, 2], rest[s], link_k, True)
-                if ln > rest[s] + slack_tolerance:
-                    active[s] = True
-                    changed = True
-        for r in range(rows):
-            if not h_active[r]:
-                i = handle_nodes[r]
-                _, _, _, _, ln = _spring(positions[i, 0] - handle_points[r, 0], positions[i, 1] - handle_points[r, 1],
-                                         positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
-                if ln > handle_rest[r] + slack_tolerance:
-                    h_active[r] = True
-                    changed = True
-        for i in range(nodes):
-            if not on_surface[i]:
-                d = 0.0
-                for c in range(3):
-                    d += (positions[i, c] - surface_points[i, c]) * normals[i, c]
-                if d < -slack_tolerance:
-                    on_surface[i] = True
-                    changed = True
+        changed = _active_set_grows(positions, link_a, link_b, rest, handle_nodes, handle_points, handle_rest,
+                                    surface_points, normals, link_k, slack_tolerance, active, h_active, on_surface,
+                                    True)
         if not changed:
             break
 
@@ -433,27 +452,9 @@ def _chord_step(x, n, link_a, link_b, rest, handle_nodes, handle_points, handle_
     out_positions[:] = x
     for j in range(n):
         out_positions[j // 3, j % 3] += delta[j]
-    for s in range(links):
-        if not factored_links[s]:
-            a, b = link_a[s], link_b[s]
-            _, _, _, _, ln = _spring(out_positions[b, 0] - out_positions[a, 0], out_positions[b, 1] - out_positions[a, 1],
-                                     out_positions[b, 2] - out_positions[a, 2], rest[s], link_k, True)
-            if ln > rest[s] + slack_tolerance:
-                return False
-    for r in range(rows):
-        if not h_factored[r]:
-            i = handle_nodes[r]
-            _, _, _, _, ln = _spring(out_positions[i, 0] - handle_points[r, 0], out_positions[i, 1] - handle_points[r, 1],
-                                     out_positions[i, 2] - handle_points[r, 2], handle_rest[r], link_k, True)
-            if ln > handle_rest[r] + slack_tolerance:
-                return False
-    for i in range(nodes):
-        if not factored_surface[i]:
-            d = 0.0
-            for c in range(3):
-                d += (out_positions[i, c] - surface_points[i, c]) * normals[i, c]
-            if d < -slack_tolerance:
-                return False
+    if _active_set_grows(out_positions, link_a, link_b, rest, handle_nodes, handle_points, handle_rest, surface_points,
+                         normals, link_k, slack_tolerance, factored_links, h_factored, factored_surface, False):
+        return False
     _handle_wrench(out_positions, handle_nodes, handle_points, handle_centre, handle_rest, link_k, out_wrench)
     for c in range(3):
         if not abs(out_wrench[c] - wrench_at_x[c]) <= wrench_tolerance:
